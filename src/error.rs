@@ -1,0 +1,57 @@
+//! Typed errors of the library. Every error that a person's input can cause names the
+//! file, line, key or value, and is one line long; `main` maps them to exit status 2.
+
+use std::path::PathBuf;
+
+/// Where in a text input something went wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Span {
+    pub file: PathBuf,
+    pub line: usize,
+    pub col: usize,
+}
+
+impl std::fmt::Display for Span {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}:{}", self.file.display(), self.line, self.col)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A malformed text input (map, `.POMDP`, config) at a known position.
+    #[error("{span}: {msg}")]
+    Parse { span: Span, msg: String },
+    /// A well-formed input whose content is invalid (a value out of range, a key unknown...).
+    #[error("{origin}: {msg}")]
+    Invalid { origin: String, msg: String },
+    /// Reading or writing a file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A model or table that would not fit the memory limit, estimated before allocating.
+    #[error("{what} needs {need} bytes, more than the limit of {limit} bytes (set memory_limit_bytes to raise it)")]
+    TooLarge { what: String, need: u128, limit: u128 },
+}
+
+impl Error {
+    pub fn invalid(origin: impl Into<String>, msg: impl Into<String>) -> Self {
+        Error::Invalid { origin: origin.into(), msg: msg.into() }
+    }
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io { path: path.into(), source }
+    }
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Reads a whole text file, naming it on failure.
+pub fn read_text(path: &std::path::Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    String::from_utf8(bytes).map_err(|e| {
+        Error::invalid(path.display().to_string(), format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()))
+    })
+}

@@ -1,0 +1,699 @@
+//! A reader for Tony Cassandra's `.POMDP` text format.
+//!
+//! The whole format is read: header lines in any order (before the first entry that needs
+//! them), counts or name lists, every `start` form, `T`/`O`/`R` entries in single-entry, row
+//! and matrix forms with `*` wildcards, the `uniform`, `identity` and `reset` keywords, `#`
+//! comments, and later entries overriding earlier ones. Transition and observation tables are
+//! dense (their size is checked before allocation); rewards are kept as the ordered list of
+//! their rules, since the last matching rule wins and a dense `A x S x S x O` table would be
+//! large for no use here. Every error names the file, line and column.
+
+use crate::error::{Error, Result, Span};
+use std::path::{Path, PathBuf};
+
+/// Largest dense table this reader allocates (T plus O, f64).
+const MAX_TABLE_BYTES: u128 = 2 << 30;
+const ROW_TOLERANCE: f64 = 1e-5;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Values {
+    Reward,
+    Cost,
+}
+
+/// One `R:` rule; `None` is the `*` wildcard.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RewardRule {
+    pub action: Option<usize>,
+    pub start: Option<usize>,
+    pub end: Option<usize>,
+    pub obs: Option<usize>,
+    pub value: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Pomdp {
+    pub discount: f64,
+    pub values: Values,
+    pub state_names: Vec<String>,
+    pub action_names: Vec<String>,
+    pub obs_names: Vec<String>,
+    pub start: Vec<f64>,
+    /// `t[(a * S + s) * S + s2]`
+    pub t: Vec<f64>,
+    /// `o[(a * S + s2) * O + o]`
+    pub o: Vec<f64>,
+    pub rewards: Vec<RewardRule>,
+}
+
+impl Pomdp {
+    pub fn states(&self) -> usize {
+        self.state_names.len()
+    }
+    pub fn actions(&self) -> usize {
+        self.action_names.len()
+    }
+    pub fn observations(&self) -> usize {
+        self.obs_names.len()
+    }
+    pub fn trans(&self, a: usize, s: usize, s2: usize) -> f64 {
+        let n = self.states();
+        self.t[(a * n + s) * n + s2]
+    }
+    pub fn obs(&self, a: usize, s2: usize, o: usize) -> f64 {
+        self.o[(a * self.states() + s2) * self.observations() + o]
+    }
+    /// The reward of a transition, as a reward (costs are negated); the last matching rule wins.
+    pub fn reward(&self, a: usize, s: usize, s2: usize, o: usize) -> f64 {
+        let hit = |r: &Option<usize>, v: usize| r.is_none_or(|x| x == v);
+        let v = self
+            .rewards
+            .iter()
+            .rev()
+            .find(|r| hit(&r.action, a) && hit(&r.start, s) && hit(&r.end, s2) && hit(&r.obs, o))
+            .map_or(0.0, |r| r.value);
+        match self.values {
+            Values::Reward => v,
+            Values::Cost => -v,
+        }
+    }
+
+    pub fn read(path: &Path) -> Result<Pomdp> {
+        let text = crate::error::read_text(path)?;
+        Pomdp::parse(&text, path)
+    }
+
+    pub fn parse(text: &str, file: &Path) -> Result<Pomdp> {
+        Parser::new(text, file).run()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Tok<'a> {
+    Colon,
+    Word(&'a str),
+}
+
+struct Token<'a> {
+    tok: Tok<'a>,
+    line: usize,
+    col: usize,
+}
+
+fn tokenize(text: &str) -> Vec<Token<'_>> {
+    let mut out = Vec::new();
+    for (ln, line) in text.lines().enumerate() {
+        let line = match line.find('#') {
+            Some(i) => &line[..i],
+            None => line,
+        };
+        let bytes = line.as_bytes();
+        let mut i = 0;
+        while i < bytes.len() {
+            let c = bytes[i];
+            if c.is_ascii_whitespace() {
+                i += 1;
+            } else if c == b':' {
+                out.push(Token { tok: Tok::Colon, line: ln + 1, col: i + 1 });
+                i += 1;
+            } else {
+                let start = i;
+                while i < bytes.len() && !bytes[i].is_ascii_whitespace() && bytes[i] != b':' {
+                    i += 1;
+                }
+                out.push(Token { tok: Tok::Word(&line[start..i]), line: ln + 1, col: start + 1 });
+            }
+        }
+    }
+    out
+}
+
+fn as_number(w: &str) -> Option<f64> {
+    let first = w.as_bytes()[0];
+    if !(first.is_ascii_digit() || first == b'-' || first == b'+' || first == b'.') {
+        return None;
+    }
+    w.parse::<f64>().ok().filter(|v| v.is_finite())
+}
+
+const KEYWORDS: [&str; 9] = ["discount", "values", "states", "actions", "observations", "start", "T", "O", "R"];
+
+/// A reference to a state, action or observation: an index or `*`.
+type Pick = Option<usize>;
+
+struct Parser<'a> {
+    toks: Vec<Token<'a>>,
+    pos: usize,
+    file: PathBuf,
+    end_line: usize,
+    discount: Option<f64>,
+    values: Values,
+    states: Option<Vec<String>>,
+    actions: Option<Vec<String>>,
+    obs: Option<Vec<String>>,
+    start: Option<Vec<f64>>,
+    t: Vec<f64>,
+    o: Vec<f64>,
+    t_touched: Vec<bool>,
+    o_touched: Vec<bool>,
+    rewards: Vec<RewardRule>,
+    /// Position of the first `T`/`O` entry of each row, for row-sum errors.
+    t_where: Vec<(usize, usize)>,
+    o_where: Vec<(usize, usize)>,
+}
+
+impl<'a> Parser<'a> {
+    fn new(text: &'a str, file: &Path) -> Self {
+        Parser {
+            toks: tokenize(text),
+            pos: 0,
+            file: file.to_path_buf(),
+            end_line: text.lines().count().max(1),
+            discount: None,
+            values: Values::Reward,
+            states: None,
+            actions: None,
+            obs: None,
+            start: None,
+            t: Vec::new(),
+            o: Vec::new(),
+            t_touched: Vec::new(),
+            o_touched: Vec::new(),
+            rewards: Vec::new(),
+            t_where: Vec::new(),
+            o_where: Vec::new(),
+        }
+    }
+
+    fn err_at(&self, line: usize, col: usize, msg: impl Into<String>) -> Error {
+        Error::Parse { span: Span { file: self.file.clone(), line, col }, msg: msg.into() }
+    }
+
+    /// An error at the current token (or at the end of the file).
+    fn err(&self, msg: impl Into<String>) -> Error {
+        match self.toks.get(self.pos) {
+            Some(t) => self.err_at(t.line, t.col, msg),
+            None => self.err_at(self.end_line, 1, format!("{} (end of file)", msg.into())),
+        }
+    }
+
+    fn peek(&self) -> Option<&Tok<'a>> {
+        self.toks.get(self.pos).map(|t| &t.tok)
+    }
+
+    fn here(&self) -> (usize, usize) {
+        self.toks.get(self.pos).map_or((self.end_line, 1), |t| (t.line, t.col))
+    }
+
+    fn word(&mut self, what: &str) -> Result<&'a str> {
+        match self.peek() {
+            Some(Tok::Word(w)) => {
+                let w = *w;
+                self.pos += 1;
+                Ok(w)
+            }
+            Some(Tok::Colon) => Err(self.err(format!("expected {what}, found ':'"))),
+            None => Err(self.err(format!("expected {what}"))),
+        }
+    }
+
+    fn colon(&mut self) -> Result<()> {
+        match self.peek() {
+            Some(Tok::Colon) => {
+                self.pos += 1;
+                Ok(())
+            }
+            Some(Tok::Word(w)) => Err(self.err(format!("expected ':', found '{w}'"))),
+            None => Err(self.err("expected ':'")),
+        }
+    }
+
+    fn number(&mut self, what: &str) -> Result<f64> {
+        match self.peek() {
+            Some(Tok::Word(w)) => match as_number(w) {
+                Some(v) => {
+                    self.pos += 1;
+                    Ok(v)
+                }
+                None => Err(self.err(format!("expected {what} (a number), found '{w}'"))),
+            },
+            Some(Tok::Colon) => Err(self.err(format!("expected {what} (a number), found ':'"))),
+            None => Err(self.err(format!("expected {what} (a number)"))),
+        }
+    }
+
+    fn next_is_number(&self) -> bool {
+        matches!(self.peek(), Some(Tok::Word(w)) if as_number(w).is_some())
+    }
+
+    fn run(mut self) -> Result<Pomdp> {
+        while let Some(tok) = self.peek() {
+            let (line, col) = self.here();
+            let key = match tok {
+                Tok::Word(w) if KEYWORDS.contains(w) => *w,
+                Tok::Word(w) => return Err(self.err(format!("unexpected '{w}': expected one of {}", KEYWORDS.join(", ")))),
+                Tok::Colon => return Err(self.err("unexpected ':'")),
+            };
+            self.pos += 1;
+            match key {
+                "discount" => {
+                    self.colon()?;
+                    let d = self.number("the discount")?;
+                    if !(0.0..=1.0).contains(&d) {
+                        return Err(self.err_at(line, col, format!("discount {d} is outside [0, 1]")));
+                    }
+                    self.discount = Some(d);
+                }
+                "values" => {
+                    self.colon()?;
+                    self.values = match self.word("'reward' or 'cost'")? {
+                        "reward" => Values::Reward,
+                        "cost" => Values::Cost,
+                        w => return Err(self.err_at(line, col, format!("values must be 'reward' or 'cost', not '{w}'"))),
+                    };
+                }
+                "states" | "actions" | "observations" => {
+                    self.colon()?;
+                    let names = self.name_list(key)?;
+                    let slot = match key {
+                        "states" => &mut self.states,
+                        "actions" => &mut self.actions,
+                        _ => &mut self.obs,
+                    };
+                    if slot.is_some() {
+                        return Err(self.err_at(line, col, format!("'{key}' given twice")));
+                    }
+                    *slot = Some(names);
+                    self.allocate_if_ready(line, col)?;
+                }
+                "start" => self.start_entry(line, col)?,
+                "T" => {
+                    self.need_tables(line, col, "T")?;
+                    self.colon()?;
+                    self.trans_entry()?;
+                }
+                "O" => {
+                    self.need_tables(line, col, "O")?;
+                    self.colon()?;
+                    self.obs_entry()?;
+                }
+                _ => {
+                    self.need_tables(line, col, "R")?;
+                    self.colon()?;
+                    self.reward_entry()?;
+                }
+            }
+        }
+        self.finish()
+    }
+
+    fn name_list(&mut self, key: &str) -> Result<Vec<String>> {
+        if self.next_is_number() {
+            let (line, col) = self.here();
+            let v = self.number("a count")?;
+            if v.fract() != 0.0 || v < 1.0 || v > 1e7 {
+                return Err(self.err_at(line, col, format!("the number of {key} must be a whole number from 1, not {v}")));
+            }
+            return Ok((0..v as usize).map(|i| i.to_string()).collect());
+        }
+        let mut names: Vec<String> = Vec::new();
+        while let Some(Tok::Word(w)) = self.peek() {
+            // A keyword followed by ':' starts the next line.
+            if KEYWORDS.contains(w) && matches!(self.toks.get(self.pos + 1).map(|t| &t.tok), Some(Tok::Colon)) {
+                break;
+            }
+            if names.iter().any(|n| n == w) {
+                return Err(self.err(format!("{key} name '{w}' given twice")));
+            }
+            names.push(w.to_string());
+            self.pos += 1;
+        }
+        if names.is_empty() {
+            return Err(self.err(format!("expected a count or a list of {key}")));
+        }
+        Ok(names)
+    }
+
+    fn allocate_if_ready(&mut self, line: usize, col: usize) -> Result<()> {
+        let (Some(s), Some(a), Some(o)) = (&self.states, &self.actions, &self.obs) else {
+            return Ok(());
+        };
+        let (s, a, o) = (s.len() as u128, a.len() as u128, o.len() as u128);
+        let need = (a * s * s + a * s * o) * 8;
+        if need > MAX_TABLE_BYTES {
+            return Err(self.err_at(line, col, format!("tables of {s} states, {a} actions, {o} observations need {need} bytes, over the reader's limit of {MAX_TABLE_BYTES}")));
+        }
+        let (s, a, o) = (s as usize, a as usize, o as usize);
+        self.t = vec![0.0; a * s * s];
+        self.o = vec![0.0; a * s * o];
+        self.t_touched = vec![false; a * s];
+        self.o_touched = vec![false; a * s];
+        self.t_where = vec![(0, 0); a * s];
+        self.o_where = vec![(0, 0); a * s];
+        Ok(())
+    }
+
+    fn need_tables(&self, line: usize, col: usize, what: &str) -> Result<()> {
+        if self.t.is_empty() {
+            return Err(self.err_at(line, col, format!("'{what}' entry before 'states', 'actions' and 'observations' are all declared")));
+        }
+        Ok(())
+    }
+
+    fn n_states(&self) -> usize {
+        self.states.as_ref().map_or(0, |v| v.len())
+    }
+    fn n_actions(&self) -> usize {
+        self.actions.as_ref().map_or(0, |v| v.len())
+    }
+    fn n_obs(&self) -> usize {
+        self.obs.as_ref().map_or(0, |v| v.len())
+    }
+
+    /// Resolves a name or an index in `names` (`*` allowed when `wild`).
+    fn pick(&mut self, kind: &str, wild: bool) -> Result<Pick> {
+        let (line, col) = self.here();
+        let w = self.word(kind)?;
+        if w == "*" {
+            return if wild { Ok(None) } else { Err(self.err_at(line, col, format!("'*' is not allowed for the {kind} here"))) };
+        }
+        let names = match kind {
+            "state" | "start state" | "end state" => self.states.as_ref(),
+            "action" => self.actions.as_ref(),
+            _ => self.obs.as_ref(),
+        };
+        let names = names.ok_or_else(|| self.err_at(line, col, format!("{kind} used before its list is declared")))?;
+        if let Some(i) = names.iter().position(|n| n == w) {
+            return Ok(Some(i));
+        }
+        if let Ok(i) = w.parse::<usize>() {
+            if i < names.len() {
+                return Ok(Some(i));
+            }
+            return Err(self.err_at(line, col, format!("{kind} {i} is out of range (there are {})", names.len())));
+        }
+        Err(self.err_at(line, col, format!("unknown {kind} '{w}'")))
+    }
+
+    fn numbers(&mut self, n: usize, what: &str) -> Result<Vec<f64>> {
+        (0..n).map(|i| self.number(&format!("{what} entry {} of {n}", i + 1))).collect()
+    }
+
+    fn start_entry(&mut self, line: usize, col: usize) -> Result<()> {
+        let s = self.n_states();
+        if s == 0 {
+            return Err(self.err_at(line, col, "'start' before 'states'"));
+        }
+        let mut b = vec![0.0; s];
+        match self.peek() {
+            Some(Tok::Word(w @ ("include" | "exclude"))) => {
+                let include = *w == "include";
+                self.pos += 1;
+                self.colon()?;
+                let mut listed = vec![false; s];
+                let mut any = false;
+                while let Some(Tok::Word(w)) = self.peek() {
+                    if KEYWORDS.contains(w) && matches!(self.toks.get(self.pos + 1).map(|t| &t.tok), Some(Tok::Colon)) {
+                        break;
+                    }
+                    let i = self.pick("state", false)?.expect("no wildcard");
+                    listed[i] = true;
+                    any = true;
+                }
+                if !any {
+                    return Err(self.err("expected a list of states"));
+                }
+                let chosen: Vec<usize> = (0..s).filter(|&i| listed[i] == include).collect();
+                if chosen.is_empty() {
+                    return Err(self.err_at(line, col, "'start exclude' leaves no state"));
+                }
+                for &i in &chosen {
+                    b[i] = 1.0 / chosen.len() as f64;
+                }
+            }
+            _ => {
+                self.colon()?;
+                match self.peek() {
+                    Some(Tok::Word("uniform")) => {
+                        self.pos += 1;
+                        b.fill(1.0 / s as f64);
+                    }
+                    _ if self.next_is_number() => {
+                        let mut count = 0;
+                        while self.toks.get(self.pos + count).is_some_and(|t| matches!(t.tok, Tok::Word(w) if as_number(w).is_some())) {
+                            count += 1;
+                        }
+                        if count == s {
+                            b = self.numbers(s, "start")?;
+                        } else if count == 1 {
+                            let i = self.pick("state", false)?.expect("no wildcard");
+                            b[i] = 1.0;
+                        } else {
+                            return Err(self.err(format!("start vector has {count} entries, expected {s}")));
+                        }
+                    }
+                    _ => {
+                        let i = self.pick("state", false)?.expect("no wildcard");
+                        b[i] = 1.0;
+                    }
+                }
+            }
+        }
+        if b.iter().any(|&p| p < 0.0) || (b.iter().sum::<f64>() - 1.0).abs() > ROW_TOLERANCE {
+            return Err(self.err_at(line, col, format!("start distribution sums to {}, not 1", b.iter().sum::<f64>())));
+        }
+        self.start = Some(b);
+        Ok(())
+    }
+
+    fn expand(p: Pick, n: usize) -> std::ops::Range<usize> {
+        match p {
+            Some(i) => i..i + 1,
+            None => 0..n,
+        }
+    }
+
+    fn mark_t(&mut self, a: usize, s: usize, at: (usize, usize)) {
+        let k = a * self.n_states() + s;
+        if !self.t_touched[k] {
+            self.t_touched[k] = true;
+            self.t_where[k] = at;
+        }
+    }
+    fn mark_o(&mut self, a: usize, s2: usize, at: (usize, usize)) {
+        let k = a * self.n_states() + s2;
+        if !self.o_touched[k] {
+            self.o_touched[k] = true;
+            self.o_where[k] = at;
+        }
+    }
+
+    fn prob(&mut self, what: &str) -> Result<f64> {
+        let (line, col) = self.here();
+        let p = self.number(what)?;
+        if !(0.0..=1.0 + ROW_TOLERANCE).contains(&p) {
+            return Err(self.err_at(line, col, format!("probability {p} is outside [0, 1]")));
+        }
+        Ok(p)
+    }
+
+    fn trans_entry(&mut self) -> Result<()> {
+        let at = self.here();
+        let (n, na) = (self.n_states(), self.n_actions());
+        let a = self.pick("action", true)?;
+        if !matches!(self.peek(), Some(Tok::Colon)) {
+            // T: a  followed by a matrix, 'uniform' or 'identity'.
+            let m: Vec<f64> = match self.peek() {
+                Some(Tok::Word("uniform")) => {
+                    self.pos += 1;
+                    vec![1.0 / n as f64; n * n]
+                }
+                Some(Tok::Word("identity")) => {
+                    self.pos += 1;
+                    (0..n * n).map(|k| if k / n == k % n { 1.0 } else { 0.0 }).collect()
+                }
+                _ => self.prob_list(n * n, "transition matrix")?,
+            };
+            for a in Self::expand(a, na) {
+                for s in 0..n {
+                    self.t[(a * n + s) * n..(a * n + s + 1) * n].copy_from_slice(&m[s * n..(s + 1) * n]);
+                    self.mark_t(a, s, at);
+                }
+            }
+            return Ok(());
+        }
+        self.colon()?;
+        let s = self.pick("start state", true)?;
+        if !matches!(self.peek(), Some(Tok::Colon)) {
+            let row: Vec<f64> = match self.peek() {
+                Some(Tok::Word("uniform")) => {
+                    self.pos += 1;
+                    vec![1.0 / n as f64; n]
+                }
+                Some(Tok::Word("reset")) => {
+                    self.pos += 1;
+                    match &self.start {
+                        Some(b) => b.clone(),
+                        None => vec![1.0 / n as f64; n],
+                    }
+                }
+                _ => self.prob_list(n, "transition row")?,
+            };
+            for a in Self::expand(a, na) {
+                for s in Self::expand(s, n) {
+                    self.t[(a * n + s) * n..(a * n + s + 1) * n].copy_from_slice(&row);
+                    self.mark_t(a, s, at);
+                }
+            }
+            return Ok(());
+        }
+        self.colon()?;
+        let s2 = self.pick("end state", true)?;
+        let p = self.prob("a probability")?;
+        for a in Self::expand(a, na) {
+            for s in Self::expand(s, n) {
+                for s2 in Self::expand(s2, n) {
+                    self.t[(a * n + s) * n + s2] = p;
+                }
+                self.mark_t(a, s, at);
+            }
+        }
+        Ok(())
+    }
+
+    fn prob_list(&mut self, n: usize, what: &str) -> Result<Vec<f64>> {
+        (0..n)
+            .map(|i| {
+                let (line, col) = self.here();
+                let p = self.number(&format!("{what} entry {} of {n}", i + 1))?;
+                if !(0.0..=1.0 + ROW_TOLERANCE).contains(&p) {
+                    return Err(self.err_at(line, col, format!("probability {p} is outside [0, 1]")));
+                }
+                Ok(p)
+            })
+            .collect()
+    }
+
+    fn obs_entry(&mut self) -> Result<()> {
+        let at = self.here();
+        let (n, na, no) = (self.n_states(), self.n_actions(), self.n_obs());
+        let a = self.pick("action", true)?;
+        if !matches!(self.peek(), Some(Tok::Colon)) {
+            let m: Vec<f64> = match self.peek() {
+                Some(Tok::Word("uniform")) => {
+                    self.pos += 1;
+                    vec![1.0 / no as f64; n * no]
+                }
+                Some(Tok::Word(w @ ("identity" | "reset"))) => {
+                    return Err(self.err(format!("'{w}' is not defined for an observation matrix")));
+                }
+                _ => self.prob_list(n * no, "observation matrix")?,
+            };
+            for a in Self::expand(a, na) {
+                for s2 in 0..n {
+                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no].copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
+                    self.mark_o(a, s2, at);
+                }
+            }
+            return Ok(());
+        }
+        self.colon()?;
+        let s2 = self.pick("end state", true)?;
+        if !matches!(self.peek(), Some(Tok::Colon)) {
+            let row: Vec<f64> = match self.peek() {
+                Some(Tok::Word("uniform")) => {
+                    self.pos += 1;
+                    vec![1.0 / no as f64; no]
+                }
+                Some(Tok::Word(w @ ("identity" | "reset"))) => {
+                    return Err(self.err(format!("'{w}' is not defined for an observation row")));
+                }
+                _ => self.prob_list(no, "observation row")?,
+            };
+            for a in Self::expand(a, na) {
+                for s2 in Self::expand(s2, n) {
+                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no].copy_from_slice(&row);
+                    self.mark_o(a, s2, at);
+                }
+            }
+            return Ok(());
+        }
+        self.colon()?;
+        let ob = self.pick("observation", true)?;
+        let p = self.prob("a probability")?;
+        for a in Self::expand(a, na) {
+            for s2 in Self::expand(s2, n) {
+                for o in Self::expand(ob, no) {
+                    self.o[(a * n + s2) * no + o] = p;
+                }
+                self.mark_o(a, s2, at);
+            }
+        }
+        Ok(())
+    }
+
+    fn reward_entry(&mut self) -> Result<()> {
+        let (n, no) = (self.n_states(), self.n_obs());
+        let action = self.pick("action", true)?;
+        self.colon()?;
+        let start = self.pick("start state", true)?;
+        if !matches!(self.peek(), Some(Tok::Colon)) {
+            // R: a : s  followed by an (end state x observation) matrix.
+            let m = self.numbers(n * no, "reward matrix")?;
+            for s2 in 0..n {
+                for o in 0..no {
+                    self.rewards.push(RewardRule { action, start, end: Some(s2), obs: Some(o), value: m[s2 * no + o] });
+                }
+            }
+            return Ok(());
+        }
+        self.colon()?;
+        let end = self.pick("end state", true)?;
+        if !matches!(self.peek(), Some(Tok::Colon)) {
+            let row = self.numbers(no, "reward row")?;
+            for (o, &value) in row.iter().enumerate() {
+                self.rewards.push(RewardRule { action, start, end, obs: Some(o), value });
+            }
+            return Ok(());
+        }
+        self.colon()?;
+        let obs = self.pick("observation", true)?;
+        let value = self.number("a reward")?;
+        self.rewards.push(RewardRule { action, start, end, obs, value });
+        Ok(())
+    }
+
+    fn finish(self) -> Result<Pomdp> {
+        let eof = |what: &str| self.err_at(self.end_line, 1, format!("missing '{what}:' line"));
+        let states = self.states.clone().ok_or_else(|| eof("states"))?;
+        let actions = self.actions.clone().ok_or_else(|| eof("actions"))?;
+        let obs = self.obs.clone().ok_or_else(|| eof("observations"))?;
+        let (n, na, no) = (states.len(), actions.len(), obs.len());
+        for a in 0..na {
+            for s in 0..n {
+                let k = a * n + s;
+                let sum: f64 = self.t[k * n..(k + 1) * n].iter().sum();
+                if (sum - 1.0).abs() > ROW_TOLERANCE {
+                    let (line, col) = if self.t_touched[k] { self.t_where[k] } else { (self.end_line, 1) };
+                    return Err(self.err_at(line, col, format!("T row (action {}, state {}) sums to {sum}, not 1", actions[a], states[s])));
+                }
+                let sum: f64 = self.o[k * no..(k + 1) * no].iter().sum();
+                if (sum - 1.0).abs() > ROW_TOLERANCE {
+                    let (line, col) = if self.o_touched[k] { self.o_where[k] } else { (self.end_line, 1) };
+                    return Err(self.err_at(line, col, format!("O row (action {}, end state {}) sums to {sum}, not 1", actions[a], states[s])));
+                }
+            }
+        }
+        Ok(Pomdp {
+            discount: self.discount.unwrap_or(1.0),
+            values: self.values,
+            start: self.start.clone().unwrap_or_else(|| vec![1.0 / n as f64; n]),
+            state_names: states,
+            action_names: actions,
+            obs_names: obs,
+            t: self.t,
+            o: self.o,
+            rewards: self.rewards,
+        })
+    }
+}
