@@ -1,5 +1,13 @@
 //! caql: coordinated approximate Q-learning for teams of robots navigating under partial
 //! observability (Melo & Ribeiro, ICRA 2008), with batched belief tracking.
 
+pub mod backend;
+pub mod checkpoint;
+pub mod belief;
+pub mod config;
 pub mod error;
+pub mod history;
+pub mod learn;
 pub mod model;
+pub mod rng;
+pub mod scenario;

@@ -4,3 +4,4 @@ pub mod import;
 pub mod map;
 pub mod navigation;
 pub mod pomdp;
+pub mod team;

@@ -1,0 +1,316 @@
+//! The CPU backend: E beliefs in f32, each stored sparsely (sorted joint-state indices and
+//! their probabilities), filtered in parallel with rayon.
+//!
+//! The filter runs "pull" style: only joint states the observation allows (camera sensing
+//! leaves a few cells per robot) are candidates, and each candidate sums over its
+//! predecessors under the joint action. A step then costs about the observation's support,
+//! not the joint space. The initial belief is kept as a flag rather than expanded, since it
+//! spans almost every joint state. Environments never interact inside the filter and the
+//! parameter update is applied in environment order, so results do not depend on the number
+//! of threads.
+
+use crate::backend::{Backend, FilterReport, UpdateForm};
+use crate::history::{BeliefKey, KEY_LEN};
+use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SparseBelief {
+    /// The initial belief (then `idx` and `p` are empty).
+    pub initial: bool,
+    pub idx: Vec<u32>,
+    pub p: Vec<f32>,
+}
+
+impl SparseBelief {
+    fn get(&self, x: usize, init: &Initial) -> f32 {
+        if self.initial {
+            return init.prob(x);
+        }
+        match self.idx.binary_search(&(x as u32)) {
+            Ok(k) => self.p[k],
+            Err(_) => 0.0,
+        }
+    }
+}
+
+/// The initial belief's support, shared by every environment.
+pub struct Initial {
+    pub support: Vec<u32>,
+    mask: Vec<bool>,
+    p: f32,
+}
+
+impl Initial {
+    pub fn new(game: &TeamGame) -> Initial {
+        let mask: Vec<bool> = (0..game.joint_states).map(|x| game.initial_weight(&game.decode(x))).collect();
+        let support: Vec<u32> = (0..game.joint_states).filter(|&x| mask[x]).map(|x| x as u32).collect();
+        let p = 1.0 / support.len() as f32;
+        Initial { support, mask, p }
+    }
+    fn prob(&self, x: usize) -> f32 {
+        if self.mask[x] { self.p } else { 0.0 }
+    }
+}
+
+pub struct CpuBackend {
+    game: Arc<TeamGame>,
+    init: Arc<Initial>,
+    /// `pre[(s * 4 + a)]` = the (state, probability) pairs that move to `s` under `a`.
+    pre_start: Vec<u32>,
+    pre: Vec<(u32, f32)>,
+    beliefs: Vec<SparseBelief>,
+    /// The beliefs before the last `update`, which `apply_update` reads.
+    prev: Vec<SparseBelief>,
+}
+
+impl CpuBackend {
+    pub fn new(game: Arc<TeamGame>, envs: usize) -> CpuBackend {
+        let init = Arc::new(Initial::new(&game));
+        let mut lists: Vec<Vec<(u32, f32)>> = vec![Vec::new(); game.s1 * 4];
+        for s in 0..game.s1 {
+            for a in 0..4 {
+                for (to, p) in game.robot_moves(s, a).iter() {
+                    lists[to * 4 + a].push((s as u32, p as f32));
+                }
+            }
+        }
+        let mut pre_start = vec![0u32];
+        let mut pre = Vec::new();
+        for l in lists {
+            pre.extend(l);
+            pre_start.push(pre.len() as u32);
+        }
+        let beliefs = vec![SparseBelief { initial: true, ..Default::default() }; envs];
+        CpuBackend { game, init, pre_start, pre, prev: beliefs.clone(), beliefs }
+    }
+
+    pub fn game(&self) -> &TeamGame {
+        &self.game
+    }
+
+    pub fn sparse(&self, env: usize) -> &SparseBelief {
+        &self.beliefs[env]
+    }
+
+    fn predecessors(&self, s: usize, a: usize) -> &[(u32, f32)] {
+        &self.pre[self.pre_start[s * 4 + a] as usize..self.pre_start[s * 4 + a + 1] as usize]
+    }
+
+    /// `sum_x P(y|x,u) b(x)` for one joint state `y`.
+    fn pull(&self, b: &SparseBelief, y: &Tuple, u: usize) -> f32 {
+        let g = &*self.game;
+        let mut sum = if g.collides(y, u) { b.get(g.encode(y), &self.init) } else { 0.0 };
+        let lists: Vec<&[(u32, f32)]> = (0..g.robots).map(|i| self.predecessors(y[i], g.action_of(u, i))).collect();
+        if lists.iter().any(|l| l.is_empty()) {
+            return sum;
+        }
+        let mut k = [0usize; MAX_ROBOTS];
+        loop {
+            let mut x = [0usize; MAX_ROBOTS];
+            let mut p = 1.0f32;
+            for i in 0..g.robots {
+                x[i] = lists[i][k[i]].0 as usize;
+                p *= lists[i][k[i]].1;
+            }
+            if g.valid(&x) && !g.collides(&x, u) {
+                let bx = b.get(g.encode(&x), &self.init);
+                if bx != 0.0 {
+                    sum += p * bx;
+                }
+            }
+            let mut i = 0;
+            loop {
+                if i == g.robots {
+                    return sum;
+                }
+                k[i] += 1;
+                if k[i] < lists[i].len() {
+                    break;
+                }
+                k[i] = 0;
+                i += 1;
+            }
+        }
+    }
+
+    /// Prediction alone by pushing the support through the kernel (the zero-likelihood fallback).
+    fn push_predict(&self, b: &SparseBelief, u: usize) -> SparseBelief {
+        let g = &*self.game;
+        let mut acc: std::collections::BTreeMap<u32, f32> = std::collections::BTreeMap::new();
+        let mut add = |x: usize, bx: f32| g.for_each_successor(x, u, |y, q| *acc.entry(y as u32).or_insert(0.0) += q as f32 * bx);
+        if b.initial {
+            for &x in &self.init.support {
+                add(x as usize, self.init.p);
+            }
+        } else {
+            for (&x, &bx) in b.idx.iter().zip(&b.p) {
+                add(x as usize, bx);
+            }
+        }
+        let total: f64 = acc.values().map(|&v| v as f64).sum();
+        SparseBelief { initial: false, idx: acc.keys().copied().collect(), p: acc.values().map(|&v| (v as f64 / total) as f32).collect() }
+    }
+
+    fn filter_one(&self, b: &SparseBelief, u: usize, z: &[u32]) -> (SparseBelief, bool) {
+        let g = &*self.game;
+        let cands: Vec<Vec<(usize, f32)>> = (0..g.robots)
+            .map(|i| g.robot_states_for(z[i] as usize).into_iter().map(|s| (s, g.robot_likelihood(s, z[i] as usize) as f32)).filter(|c| c.1 > 0.0).collect())
+            .collect();
+        let mut out: Vec<(u32, f32)> = Vec::new();
+        if cands.iter().all(|c| !c.is_empty()) {
+            let mut k = [0usize; MAX_ROBOTS];
+            'outer: loop {
+                let mut y = [0usize; MAX_ROBOTS];
+                let mut like = 1.0f32;
+                for i in 0..g.robots {
+                    y[i] = cands[i][k[i]].0;
+                    like *= cands[i][k[i]].1;
+                }
+                if g.valid(&y) {
+                    let pr = self.pull(b, &y, u);
+                    if pr != 0.0 {
+                        out.push((g.encode(&y) as u32, like * pr));
+                    }
+                }
+                let mut i = 0;
+                loop {
+                    if i == g.robots {
+                        break 'outer;
+                    }
+                    k[i] += 1;
+                    if k[i] < cands[i].len() {
+                        break;
+                    }
+                    k[i] = 0;
+                    i += 1;
+                }
+            }
+        }
+        let norm: f64 = out.iter().map(|e| e.1 as f64).sum();
+        if !(norm > 0.0 && norm.is_finite()) {
+            return (self.push_predict(b, u), true);
+        }
+        out.sort_unstable_by_key(|e| e.0);
+        let inv = 1.0 / norm;
+        (SparseBelief { initial: false, idx: out.iter().map(|e| e.0).collect(), p: out.iter().map(|e| (e.1 as f64 * inv) as f32).collect() }, false)
+    }
+
+    fn for_each_entry(&self, b: &SparseBelief, mut f: impl FnMut(usize, f32)) {
+        if b.initial {
+            for &x in &self.init.support {
+                f(x as usize, self.init.p);
+            }
+        } else {
+            for (&x, &p) in b.idx.iter().zip(&b.p) {
+                f(x as usize, p);
+            }
+        }
+    }
+
+    /// Restores beliefs (from a checkpoint).
+    pub fn set_beliefs(&mut self, beliefs: Vec<SparseBelief>) {
+        assert_eq!(beliefs.len(), self.beliefs.len());
+        self.prev = beliefs.clone();
+        self.beliefs = beliefs;
+    }
+
+    pub fn beliefs(&self) -> &[SparseBelief] {
+        &self.beliefs
+    }
+}
+
+impl Backend for CpuBackend {
+    fn describe(&self) -> String {
+        format!("cpu (sparse f32, {} threads)", rayon::current_num_threads())
+    }
+
+    fn envs(&self) -> usize {
+        self.beliefs.len()
+    }
+
+    fn reset(&mut self, envs: &[usize]) {
+        for &e in envs {
+            self.beliefs[e] = SparseBelief { initial: true, ..Default::default() };
+        }
+    }
+
+    fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport {
+        let n = self.game.robots;
+        let results: Vec<Option<(SparseBelief, bool)>> = (0..self.beliefs.len())
+            .into_par_iter()
+            .map(|e| if skip[e] { None } else { Some(self.filter_one(&self.beliefs[e], actions[e] as usize, &obs[e * n..(e + 1) * n])) })
+            .collect();
+        let mut report = FilterReport::default();
+        for (e, r) in results.into_iter().enumerate() {
+            match r {
+                Some((b, fell_back)) => {
+                    self.prev[e] = std::mem::replace(&mut self.beliefs[e], b);
+                    report.fallbacks += fell_back as usize;
+                }
+                None => self.prev[e] = self.beliefs[e].clone(),
+            }
+        }
+        report
+    }
+
+    fn q_values(&self, theta: &[f32], out: &mut [f32]) {
+        let na = self.game.joint_actions;
+        out.par_chunks_mut(na).zip(self.beliefs.par_iter()).for_each(|(q, b)| {
+            q.fill(0.0);
+            self.for_each_entry(b, |x, p| {
+                let row = &theta[x * na..(x + 1) * na];
+                for (qu, &t) in q.iter_mut().zip(row) {
+                    *qu += p * t;
+                }
+            });
+        });
+    }
+
+    fn keys(&self, out: &mut [BeliefKey]) {
+        out.par_iter_mut().zip(self.beliefs.par_iter()).for_each(|(k, b)| {
+            *k = if b.initial {
+                let n = self.init.support.len().min(KEY_LEN);
+                BeliefKey::from_pairs(self.init.support[..n].iter().map(|&x| (x, self.init.p)))
+            } else {
+                BeliefKey::top(&b.idx, &b.p)
+            };
+        });
+    }
+
+    fn apply_update(&self, theta: &mut [f32], form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]) {
+        let na = self.game.joint_actions;
+        match form {
+            UpdateForm::SemiGradient => {
+                for (e, b) in self.prev.iter().enumerate() {
+                    if coeff[e] == 0.0 {
+                        continue;
+                    }
+                    let a = actions[e] as usize;
+                    self.for_each_entry(b, |x, p| theta[x * na + a] += coeff[e] * p);
+                }
+            }
+            UpdateForm::SoftAggregation => {
+                // Every environment reads theta as it was before this step.
+                let mut adds: Vec<(usize, f32)> = Vec::new();
+                for (e, b) in self.prev.iter().enumerate() {
+                    if coeff[e] == 0.0 {
+                        continue;
+                    }
+                    let a = actions[e] as usize;
+                    self.for_each_entry(b, |x, p| adds.push((x * na + a, coeff[e] * p * (target[e] - theta[x * na + a]))));
+                }
+                for (k, v) in adds {
+                    theta[k] += v;
+                }
+            }
+        }
+    }
+
+    fn belief(&self, env: usize) -> Vec<(usize, f64)> {
+        let mut v = Vec::new();
+        self.for_each_entry(&self.beliefs[env], |x, p| v.push((x, p as f64)));
+        v
+    }
+}

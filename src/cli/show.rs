@@ -1,0 +1,58 @@
+//! Drawing a map in the terminal: cells at their layout positions, links between
+//! neighbouring positions (`-`/`|` open, `=`/`:` door), robots' starts (`A>`) and goals (`a*`).
+
+use caql::model::map::{Map, Side};
+use std::fmt::Write as _;
+
+const W: usize = 6;
+
+pub fn draw(map: &Map) -> String {
+    let pos = map.layout();
+    let (minx, miny) = (pos.iter().map(|p| p.0).min().unwrap(), pos.iter().map(|p| p.1).min().unwrap());
+    let (maxx, maxy) = (pos.iter().map(|p| p.0).max().unwrap(), pos.iter().map(|p| p.1).max().unwrap());
+    let cols = (maxx - minx + 1) as usize * W;
+    let rows = (maxy - miny + 1) as usize * 2;
+    let mut grid = vec![vec![' '; cols]; rows];
+    let at = |c: usize| (((pos[c].0 - minx) as usize) * W, ((pos[c].1 - miny) as usize) * 2);
+    let mut long = Vec::new();
+    for l in &map.links {
+        let ((xa, ya), (xb, yb)) = (at(l.a), at(l.b));
+        let door = l.kind == Side::Door;
+        if ya == yb && xa.abs_diff(xb) == W {
+            let x = xa.min(xb) + W - 1;
+            grid[ya][x] = if door { '=' } else { '-' };
+        } else if xa == xb && ya.abs_diff(yb) == 2 {
+            grid[ya.min(yb) + 1][xa + 2] = if door { ':' } else { '|' };
+        } else {
+            long.push(format!("{}-{}{}", l.a, l.b, if door { " (door)" } else { "" }));
+        }
+    }
+    for c in 0..map.cells {
+        let (x, y) = at(c);
+        let mut label = format!("{c:>3}");
+        for (i, r) in map.robots.iter().enumerate() {
+            let letter = (b'A' + i as u8) as char;
+            if r.start == c {
+                label = format!("{letter}>{c}");
+            } else if r.goal == c {
+                label = format!("{}*{c}", letter.to_ascii_lowercase());
+            }
+        }
+        for (k, ch) in label.chars().take(W - 1).enumerate() {
+            grid[y][x + k] = ch;
+        }
+    }
+    let mut out = format!("{} — {} cells, {} links\n\n", map.name, map.cells, map.links.len());
+    for row in grid {
+        let line: String = row.into_iter().collect();
+        let _ = writeln!(out, "{}", line.trim_end());
+    }
+    if !long.is_empty() {
+        let _ = writeln!(out, "\nlinks not drawn (cells not side by side): {}", long.join(", "));
+    }
+    for (i, r) in map.robots.iter().enumerate() {
+        let letter = (b'A' + i as u8) as char;
+        let _ = writeln!(out, "robot {letter}: start {} heading {}, goal {} (shortest path {} links)", r.start, caql::model::map::DIRS[r.heading], r.goal, map.shortest_path(r.start, r.goal).map_or(0, |p| p.len() - 1));
+    }
+    out
+}

@@ -1,0 +1,266 @@
+//! Run configuration: one TOML file holds every parameter; `--set key=value` overrides any of
+//! them. Unknown keys and wrong types are refused with the key and the file named, and every
+//! value is range-checked before any work starts.
+
+use crate::error::{Error, Result};
+use crate::history::Metric;
+use crate::model::team::SensingKind;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    Caql,
+    NoCoord,
+    Greedy,
+    Central,
+    Qmdp,
+}
+
+impl Method {
+    pub const ALL: [Method; 5] = [Method::Caql, Method::NoCoord, Method::Greedy, Method::Central, Method::Qmdp];
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Caql => "caql",
+            Method::NoCoord => "no-coord",
+            Method::Greedy => "greedy",
+            Method::Central => "central",
+            Method::Qmdp => "qmdp",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == s)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Form {
+    SemiGradient,
+    SoftAggregation,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GameConfig {
+    /// A scenario id (isr mit pentagon cit suny cmu) or a path to a map file.
+    pub scenario: String,
+    pub robots: usize,
+    pub sensing: SensingKind,
+    pub p_cell: f64,
+    pub p_dir: f64,
+    pub gamma: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnConfig {
+    pub method: Method,
+    pub form: Form,
+    /// Learning transitions in all (each step advances every environment once).
+    pub transitions: u64,
+    pub envs: usize,
+    pub seed: u64,
+    /// `alpha_t = alpha0 (1 + t / alpha_scale)^(-alpha_power)`, power in (0.5, 1].
+    pub alpha0: f64,
+    pub alpha_scale: f64,
+    pub alpha_power: f64,
+    /// `eps_t = eps0 / (1 + t / eps_scale)` (GLIE: sums to infinity, tends to 0).
+    pub eps0: f64,
+    pub eps_scale: f64,
+    /// `tau_t = tau0 / (1 + t / tau_scale)` (Boltzmann temperature of exploration).
+    pub tau0: f64,
+    pub tau_scale: f64,
+    /// `delta_t = delta0 (1 + t / delta_scale)^(-1/4)`.
+    pub delta0: f64,
+    pub delta_scale: f64,
+    /// Learning-curve rows every this many transitions.
+    pub log_every: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AbapConfig {
+    pub m: usize,
+    pub k: usize,
+    pub history: usize,
+    pub metric: Metric,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    pub trials: usize,
+    pub horizon: usize,
+    /// Trials run side by side.
+    pub batch: usize,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub game: GameConfig,
+    pub learn: LearnConfig,
+    pub abap: AbapConfig,
+    pub eval: EvalConfig,
+    /// Refuse a model whose parameter table and beliefs would pass this many bytes.
+    pub memory_limit_bytes: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            game: GameConfig { scenario: "mit".into(), robots: 2, sensing: SensingKind::Camera, p_cell: 0.8, p_dir: 0.9, gamma: 0.95 },
+            learn: LearnConfig {
+                method: Method::Caql,
+                form: Form::SemiGradient,
+                transitions: 1_000_000,
+                envs: 8,
+                seed: 1,
+                alpha0: 0.5,
+                alpha_scale: 200_000.0,
+                alpha_power: 0.6,
+                eps0: 0.3,
+                eps_scale: 200_000.0,
+                tau0: 1.0,
+                tau_scale: 200_000.0,
+                delta0: 0.5,
+                delta_scale: 100_000.0,
+                log_every: 10_000,
+            },
+            abap: AbapConfig { m: 12, k: 3, history: 100_000, metric: Metric::L2 },
+            eval: EvalConfig { trials: 2000, horizon: 250, batch: 250, seed: 1_000_003 },
+            memory_limit_bytes: 8 << 30,
+        }
+    }
+}
+
+impl Config {
+    /// Reads a config: defaults, then the file's values, then each `key=value` override.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
+        match path {
+            Some(p) => Config::from_text(Some(&crate::error::read_text(p)?), &p.display().to_string(), overrides),
+            None => Config::from_text(None, "--set", overrides),
+        }
+    }
+
+    /// As `load`, from a config's text; `origin` names it in errors.
+    pub fn from_text(text: Option<&str>, origin: &str, overrides: &[String]) -> Result<Config> {
+        let origin = origin.to_string();
+        let mut value = toml::Value::try_from(Config::default()).expect("defaults serialise");
+        if let Some(text) = text {
+            let file: toml::Table = text.parse().map_err(|e: toml::de::Error| Error::invalid(origin.clone(), one_line(&e.to_string())))?;
+            merge(&mut value, toml::Value::Table(file), "", &origin)?;
+        }
+        for o in overrides {
+            let (key, raw) = o.split_once('=').ok_or_else(|| Error::invalid("--set", format!("'{o}' is not key=value")))?;
+            let parsed: toml::Value = format!("v = {raw}").parse::<toml::Table>().map(|mut t| t.remove("v").unwrap()).unwrap_or_else(|_| toml::Value::String(raw.to_string()));
+            let mut patch = parsed;
+            for part in key.trim().split('.').rev() {
+                let mut t = toml::Table::new();
+                t.insert(part.to_string(), patch);
+                patch = toml::Value::Table(t);
+            }
+            merge(&mut value, patch, "", &format!("--set {key}"))?;
+        }
+        let cfg: Config = value.try_into().map_err(|e: toml::de::Error| Error::invalid(origin.clone(), one_line(&e.to_string())))?;
+        cfg.check(&origin)?;
+        Ok(cfg)
+    }
+
+    /// Range checks, naming the key.
+    pub fn check(&self, origin: &str) -> Result<()> {
+        let bad = |key: &str, msg: String| Err(Error::invalid(origin.to_string(), format!("{key}: {msg}")));
+        let l = &self.learn;
+        if !(0.0..1.0).contains(&self.game.gamma) {
+            return bad("game.gamma", format!("must be in [0, 1), not {}", self.game.gamma));
+        }
+        for (k, v) in [("game.p_cell", self.game.p_cell), ("game.p_dir", self.game.p_dir)] {
+            if !(v > 0.0 && v <= 1.0) {
+                return bad(k, format!("must be in (0, 1], not {v}"));
+            }
+        }
+        if l.envs == 0 {
+            return bad("learn.envs", "must be at least 1".into());
+        }
+        if self.eval.trials == 0 || self.eval.horizon == 0 || self.eval.batch == 0 {
+            return bad("eval", "trials, horizon and batch must be at least 1".into());
+        }
+        if !(l.alpha_power > 0.5 && l.alpha_power <= 1.0) {
+            return bad("learn.alpha_power", format!("must be in (0.5, 1] so that sum alpha = inf and sum alpha^2 < inf, not {}", l.alpha_power));
+        }
+        for (k, v) in [("learn.alpha0", l.alpha0), ("learn.tau0", l.tau0), ("learn.alpha_scale", l.alpha_scale), ("learn.eps_scale", l.eps_scale), ("learn.tau_scale", l.tau_scale), ("learn.delta_scale", l.delta_scale)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(k, format!("must be a positive number, not {v}"));
+            }
+        }
+        if !(0.0..=1.0).contains(&l.eps0) {
+            return bad("learn.eps0", format!("must be in [0, 1], not {}", l.eps0));
+        }
+        if !(l.delta0 >= 0.0 && l.delta0.is_finite()) {
+            return bad("learn.delta0", format!("must be a number >= 0, not {}", l.delta0));
+        }
+        if l.log_every == 0 {
+            return bad("learn.log_every", "must be at least 1".into());
+        }
+        if self.abap.history == 0 {
+            return bad("abap.history", "must be at least 1".into());
+        }
+        if let Err(msg) = crate::learn::bap::check_k(self.abap.k, self.abap.m, self.game.robots) {
+            return bad("abap.k", msg);
+        }
+        Ok(())
+    }
+
+    pub fn alpha(&self, t: u64) -> f64 {
+        let l = &self.learn;
+        l.alpha0 * (1.0 + t as f64 / l.alpha_scale).powf(-l.alpha_power)
+    }
+    pub fn epsilon(&self, t: u64) -> f64 {
+        self.learn.eps0 / (1.0 + t as f64 / self.learn.eps_scale)
+    }
+    pub fn tau(&self, t: u64) -> f64 {
+        self.learn.tau0 / (1.0 + t as f64 / self.learn.tau_scale)
+    }
+    pub fn delta(&self, t: u64) -> f64 {
+        self.learn.delta0 * (1.0 + t as f64 / self.learn.delta_scale).powf(-0.25)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// Merges `patch` into `base`, refusing keys `base` does not have and values of another type.
+fn merge(base: &mut toml::Value, patch: toml::Value, path: &str, origin: &str) -> Result<()> {
+    match (base, patch) {
+        (toml::Value::Table(b), toml::Value::Table(p)) => {
+            for (k, v) in p {
+                let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                let Some(slot) = b.get_mut(&k) else {
+                    let known: Vec<&String> = b.keys().collect();
+                    return Err(Error::invalid(origin, format!("unknown key '{key}' (known here: {})", known.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "))));
+                };
+                merge(slot, v, &key, origin)?;
+            }
+            Ok(())
+        }
+        (b, p) => {
+            let same = std::mem::discriminant(b) == std::mem::discriminant(&p) || matches!((&*b, &p), (toml::Value::Float(_), toml::Value::Integer(_)));
+            if !same {
+                return Err(Error::invalid(origin, format!("key '{path}' must be a {}, not {} '{}'", b.type_str(), p.type_str(), p)));
+            }
+            *b = match (&*b, p) {
+                (toml::Value::Float(_), toml::Value::Integer(i)) => toml::Value::Float(i as f64),
+                (_, p) => p,
+            };
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,104 @@
+//! Biased adaptive play (Wang & Sandholm, NIPS 2002), as SPEC section 4 states it.
+//!
+//! Joint actions are numbers in base `own` (agent 0 the least significant digit). The virtual
+//! game gives 1 to the joint actions in D and 0 elsewhere.
+
+use crate::rng::Stream;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JointSpace {
+    pub agents: usize,
+    /// Actions of one agent.
+    pub own: usize,
+}
+
+impl JointSpace {
+    pub fn size(&self) -> usize {
+        self.own.pow(self.agents as u32)
+    }
+    pub fn part(&self, u: u32, i: usize) -> usize {
+        (u as usize / self.own.pow(i as u32)) % self.own
+    }
+    /// `u` with agent `i`'s part replaced by `a`.
+    pub fn with_part(&self, u: u32, i: usize, a: usize) -> u32 {
+        let place = self.own.pow(i as u32);
+        (u as usize - self.part(u, i) * place + a * place) as u32
+    }
+    /// The others' profile: `u` with agent `i`'s part zeroed.
+    pub fn others(&self, u: u32, i: usize) -> u32 {
+        self.with_part(u, i, 0)
+    }
+}
+
+/// One agent's view of one decision: the m sampled-from plays (joint action, time) and D.
+pub struct Decision<'a> {
+    pub space: JointSpace,
+    pub agent: usize,
+    /// The nearest plays, each (joint action, time).
+    pub plays: &'a [(u32, u64)],
+    pub m: usize,
+    pub k: usize,
+    /// `in_d[u]`: u is in the delta-optimal set.
+    pub in_d: &'a [bool],
+}
+
+/// Checks `k <= m / (N + 2)`, the condition BAP's convergence proof needs.
+pub fn check_k(k: usize, m: usize, agents: usize) -> Result<(), String> {
+    if k == 0 || m == 0 {
+        return Err(format!("k and m must be at least 1 (k = {k}, m = {m})"));
+    }
+    if k * (agents + 2) > m {
+        return Err(format!("k = {k} is more than m/(N+2) = {m}/{} = {:.3}; BAP needs k <= m/(N+2)", agents + 2, m as f64 / (agents + 2) as f64));
+    }
+    Ok(())
+}
+
+/// Draws `k` of `0..m` without replacement (partial Fisher-Yates).
+fn sample(m: usize, k: usize, rng: &mut Stream) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..m).collect();
+    for i in 0..k {
+        let j = i + rng.below(m - i);
+        idx.swap(i, j);
+    }
+    idx.truncate(k);
+    idx
+}
+
+/// Best response in the virtual game to the sampled profiles, ties uniformly at random.
+fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> usize {
+    let mut score = vec![0usize; d.space.own];
+    for &s in sampled {
+        let u = d.plays[s].0;
+        for (a, sc) in score.iter_mut().enumerate() {
+            *sc += d.in_d[d.space.with_part(u, d.agent, a) as usize] as usize;
+        }
+    }
+    let top = *score.iter().max().unwrap();
+    let ties: Vec<usize> = (0..d.space.own).filter(|&a| score[a] == top).collect();
+    ties[rng.below(ties.len())]
+}
+
+/// BAP: the agent's own action.
+pub fn bap(d: &Decision, rng: &mut Stream) -> usize {
+    if d.plays.len() < d.m {
+        return rng.below(d.space.own);
+    }
+    let sampled = sample(d.m, d.k, rng);
+    let first = d.space.others(d.plays[sampled[0]].0, d.agent);
+    let same_others = sampled.iter().all(|&s| d.space.others(d.plays[s].0, d.agent) == first);
+    let fits_d = same_others && (0..d.space.size() as u32).any(|u| d.in_d[u as usize] && d.space.others(u, d.agent) == first);
+    let recent_in_d = sampled.iter().filter(|&&s| d.in_d[d.plays[s].0 as usize]).max_by_key(|&&s| d.plays[s].1);
+    match recent_in_d {
+        Some(&s) if fits_d => d.space.part(d.plays[s].0, d.agent),
+        _ => best_response(d, &sampled, rng),
+    }
+}
+
+/// Adaptive play without the bias: always the best response to the samples.
+pub fn adaptive_play(d: &Decision, rng: &mut Stream) -> usize {
+    if d.plays.len() < d.m {
+        return rng.below(d.space.own);
+    }
+    let sampled = sample(d.m, d.k, rng);
+    best_response(d, &sampled, rng)
+}

@@ -1,0 +1,167 @@
+//! E team environments stepped together: action selection, the true dynamics, the belief
+//! backend and (when learning) the summed approximate Q-learning update of SPEC section 4.
+
+use super::bap::JointSpace;
+use super::policy::{self, Shared};
+use crate::backend::{Backend, UpdateForm};
+use crate::config::{Config, Form, Method};
+use crate::history::{BeliefKey, History, Play};
+use crate::model::team::TeamGame;
+use crate::rng::Stream;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// One step's totals over the environments.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTotals {
+    pub reward: f64,
+    pub goals: u64,
+    pub collisions: u64,
+    pub coordinated: u64,
+    pub fallbacks: u64,
+}
+
+pub struct Envs {
+    pub game: Arc<TeamGame>,
+    pub backend: Box<dyn Backend>,
+    pub states: Vec<usize>,
+    pub env_rng: Vec<Stream>,
+    pub agent_rng: Vec<Vec<Stream>>,
+    pub space: JointSpace,
+    q: Vec<f32>,
+    q_next: Vec<f32>,
+    keys: Vec<BeliefKey>,
+    actions: Vec<u32>,
+    obs: Vec<u32>,
+    pub last_goal: Vec<bool>,
+}
+
+impl Envs {
+    /// Environment `e` draws from streams numbered `first + e`.
+    pub fn new(game: Arc<TeamGame>, backend: Box<dyn Backend>, seed: u64, first: usize) -> Envs {
+        let e = backend.envs();
+        let n = game.robots;
+        let space = JointSpace { agents: n, own: 4 };
+        Envs {
+            states: vec![game.start_state(); e],
+            env_rng: (0..e).map(|i| Stream::for_env(seed, first + i)).collect(),
+            agent_rng: (0..e).map(|i| (0..n).map(|a| Stream::for_agent(seed, first + i, a)).collect()).collect(),
+            space,
+            q: vec![0.0; e * game.joint_actions],
+            q_next: vec![0.0; e * game.joint_actions],
+            keys: vec![BeliefKey::default(); e],
+            actions: vec![0; e],
+            obs: vec![0; e * n],
+            last_goal: vec![false; e],
+            game,
+            backend,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.states.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.states.is_empty()
+    }
+
+    /// Puts environments back at the start configuration and the initial belief.
+    pub fn reset(&mut self, envs: &[usize]) {
+        for &e in envs {
+            self.states[e] = self.game.start_state();
+        }
+        self.backend.reset(envs);
+    }
+
+    /// One step of every environment not in `done`. With `learn`, theta is updated and the
+    /// plays enter the history. Returns the totals and each environment's reward.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(&mut self, cfg: &Config, method: Method, theta: &mut [f32], history: &mut History, t: u64, learn: bool, delta: f64, done: &[bool], rewards: &mut [f64]) -> StepTotals {
+        let na = self.game.joint_actions;
+        let e_count = self.len();
+        self.backend.q_values(theta, &mut self.q);
+        let use_history = method == Method::Caql;
+        if use_history || learn {
+            self.backend.keys(&mut self.keys);
+        }
+        let near: Vec<Vec<(u32, u64)>> = if use_history {
+            let m = cfg.abap.m;
+            self.keys.par_iter().map(|k| history.nearest(k, m).into_iter().map(|n| { let p = history.play(n.slot); (p.action, p.time) }).collect()).collect()
+        } else {
+            vec![Vec::new(); e_count]
+        };
+        let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
+        let mut totals = StepTotals::default();
+        let mut in_d = vec![false; na];
+        for e in 0..e_count {
+            if done[e] {
+                continue;
+            }
+            let q = &self.q[e * na..(e + 1) * na];
+            policy::virtual_game(q, delta, &mut in_d);
+            let shared = Shared { space: self.space, q, delta, plays: &near[e], m: cfg.abap.m, k: cfg.abap.k };
+            let u = policy::joint_action(method, &shared, &in_d, explore, &mut self.agent_rng[e]);
+            self.actions[e] = u;
+            totals.coordinated += in_d[u as usize] as u64;
+        }
+        // The true dynamics and the observations.
+        let n = self.game.robots;
+        let mut skip = vec![false; e_count];
+        for e in 0..e_count {
+            rewards[e] = 0.0;
+            self.last_goal[e] = false;
+            if done[e] {
+                skip[e] = true;
+                continue;
+            }
+            let (x, r, collided, goal) = self.game.step(self.states[e], self.actions[e] as usize, &mut self.env_rng[e]);
+            self.states[e] = x;
+            rewards[e] = r;
+            totals.reward += r;
+            totals.collisions += collided as u64;
+            totals.goals += goal as u64;
+            self.last_goal[e] = goal;
+            skip[e] = goal;
+            if !goal {
+                let t = self.game.decode(x);
+                for i in 0..n {
+                    self.obs[e * n + i] = self.game.observe_robot(t[i], &mut self.env_rng[e]) as u32;
+                }
+            }
+        }
+        totals.fallbacks = self.backend.update(&self.actions, &self.obs, &skip).fallbacks as u64;
+        if learn {
+            self.backend.q_values(theta, &mut self.q_next);
+            let alpha = cfg.alpha(t) as f32;
+            let gamma = self.game.gamma as f32;
+            let mut coeff = vec![0.0f32; e_count];
+            let mut target = vec![0.0f32; e_count];
+            for e in 0..e_count {
+                if done[e] {
+                    continue;
+                }
+                let boot = if self.last_goal[e] { 0.0 } else { self.q_next[e * na..(e + 1) * na].iter().copied().fold(f32::NEG_INFINITY, f32::max) };
+                target[e] = rewards[e] as f32 + gamma * boot;
+                coeff[e] = match cfg.learn.form {
+                    Form::SemiGradient => alpha * (target[e] - self.q[e * na + self.actions[e] as usize]),
+                    Form::SoftAggregation => alpha,
+                };
+            }
+            let form = match cfg.learn.form {
+                Form::SemiGradient => UpdateForm::SemiGradient,
+                Form::SoftAggregation => UpdateForm::SoftAggregation,
+            };
+            self.backend.apply_update(theta, form, &self.actions, &coeff, &target);
+            if use_history {
+                for e in 0..e_count {
+                    history.push(Play { key: self.keys[e], action: self.actions[e], time: t });
+                }
+            }
+        }
+        let goals: Vec<usize> = (0..e_count).filter(|&e| self.last_goal[e]).collect();
+        if !goals.is_empty() {
+            self.reset(&goals);
+        }
+        totals
+    }
+}
