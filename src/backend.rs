@@ -41,7 +41,14 @@ pub trait Backend: Send {
     /// `update` (the update needs `Q(b', .)` first). `coeff[e]` is `alpha * delta` (semi-gradient) or
     /// `alpha` (soft aggregation, then `target[e]` is used); environments with `coeff[e] == 0`
     /// contribute nothing.
-    fn apply_update(&self, theta: &mut [f32], form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]);
+    fn apply_update(
+        &self,
+        theta: &mut [f32],
+        form: UpdateForm,
+        actions: &[u32],
+        coeff: &[f32],
+        target: &[f32],
+    );
     /// The belief of one environment as (joint state, probability) pairs, for inspection.
     fn belief(&self, env: usize) -> Vec<(usize, f64)>;
 }

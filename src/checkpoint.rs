@@ -28,12 +28,15 @@ pub struct Header {
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100000001b3))
+    bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x100000001b3)
+    })
 }
 
 pub fn encode(header: &Header, theta: &[f32], history: &History) -> Vec<u8> {
     let json = serde_json::to_vec(header).expect("header serialises");
-    let mut out = Vec::with_capacity(24 + json.len() + theta.len() * 4 + history.len() * PLAY_BYTES + 8);
+    let mut out =
+        Vec::with_capacity(24 + json.len() + theta.len() * 4 + history.len() * PLAY_BYTES + 8);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
     out.extend_from_slice(&(json.len() as u64).to_le_bytes());
@@ -43,8 +46,14 @@ pub fn encode(header: &Header, theta: &[f32], history: &History) -> Vec<u8> {
     }
     for p in history.in_order() {
         out.push(p.key.len);
-        p.key.idx.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
-        p.key.p.iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
+        p.key
+            .idx
+            .iter()
+            .for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
+        p.key
+            .p
+            .iter()
+            .for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
         out.extend_from_slice(&p.action.to_le_bytes());
         out.extend_from_slice(&p.time.to_le_bytes());
     }
@@ -62,7 +71,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     f.sync_all().map_err(io)?;
     drop(f);
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
-    if let Some(dir) = path.parent().and_then(|d| std::fs::File::open(if d.as_os_str().is_empty() { Path::new(".") } else { d }).ok()) {
+    if let Some(dir) = path.parent().and_then(|d| {
+        std::fs::File::open(if d.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            d
+        })
+        .ok()
+    }) {
         let _ = dir.sync_all();
     }
     Ok(())
@@ -71,23 +87,43 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)> {
     let bad = |msg: String| Error::invalid(origin.display().to_string(), msg);
     if bytes.len() < 28 || &bytes[..8] != MAGIC {
-        return Err(bad("not a caql parameter file (bad magic or too short)".into()));
+        return Err(bad(
+            "not a caql parameter file (bad magic or too short)".into()
+        ));
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
     if version != VERSION {
-        return Err(bad(format!("parameter file version {version}, this caql reads version {VERSION}")));
+        return Err(bad(format!(
+            "parameter file version {version}, this caql reads version {VERSION}"
+        )));
     }
     let (body, tail) = bytes.split_at(bytes.len() - 8);
     if fnv1a(body) != u64::from_le_bytes(tail.try_into().unwrap()) {
-        return Err(bad("checksum mismatch: the file is truncated or corrupt".into()));
+        return Err(bad(
+            "checksum mismatch: the file is truncated or corrupt".into()
+        ));
     }
     let hlen = u64::from_le_bytes(body[12..20].try_into().unwrap()) as usize;
-    let json = body.get(20..20usize.saturating_add(hlen)).ok_or_else(|| bad("header runs past the end".into()))?;
-    let header: Header = serde_json::from_slice(json).map_err(|e| bad(format!("bad header: {e}")))?;
-    let n_theta = header.joint_states.checked_mul(header.joint_actions).ok_or_else(|| bad("header sizes overflow".into()))?;
-    let need = n_theta.checked_mul(4).and_then(|t| t.checked_add(header.plays.checked_mul(PLAY_BYTES)?)).and_then(|t| t.checked_add(20 + hlen));
+    let json = body
+        .get(20..20usize.saturating_add(hlen))
+        .ok_or_else(|| bad("header runs past the end".into()))?;
+    let header: Header =
+        serde_json::from_slice(json).map_err(|e| bad(format!("bad header: {e}")))?;
+    let n_theta = header
+        .joint_states
+        .checked_mul(header.joint_actions)
+        .ok_or_else(|| bad("header sizes overflow".into()))?;
+    let need = n_theta
+        .checked_mul(4)
+        .and_then(|t| t.checked_add(header.plays.checked_mul(PLAY_BYTES)?))
+        .and_then(|t| t.checked_add(20 + hlen));
     if need != Some(body.len()) {
-        return Err(bad(format!("size {} does not match the header ({} parameters, {} plays)", bytes.len(), n_theta, header.plays)));
+        return Err(bad(format!(
+            "size {} does not match the header ({} parameters, {} plays)",
+            bytes.len(),
+            n_theta,
+            header.plays
+        )));
     }
     let mut pos = 20 + hlen;
     let mut word = |n: usize| {
@@ -95,11 +131,16 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)
         pos += n;
         s
     };
-    let theta: Vec<f32> = (0..n_theta).map(|_| f32::from_le_bytes(word(4).try_into().unwrap())).collect();
+    let theta: Vec<f32> = (0..n_theta)
+        .map(|_| f32::from_le_bytes(word(4).try_into().unwrap()))
+        .collect();
     let mut history = History::new(header.history_capacity.max(1), header.metric);
     for _ in 0..header.plays {
         let len = word(1)[0];
-        let mut key = BeliefKey { len, ..Default::default() };
+        let mut key = BeliefKey {
+            len,
+            ..Default::default()
+        };
         for i in 0..KEY_LEN {
             key.idx[i] = u32::from_le_bytes(word(4).try_into().unwrap());
         }
@@ -108,7 +149,13 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)
         }
         let action = u32::from_le_bytes(word(4).try_into().unwrap());
         let time = u64::from_le_bytes(word(8).try_into().unwrap());
-        if len == 0 || len as usize > KEY_LEN || (action as usize) >= header.joint_actions || key.idx[..len as usize].iter().any(|&x| x as usize >= header.joint_states) {
+        if len == 0
+            || len as usize > KEY_LEN
+            || (action as usize) >= header.joint_actions
+            || key.idx[..len as usize]
+                .iter()
+                .any(|&x| x as usize >= header.joint_states)
+        {
             return Err(bad("a stored play is out of range".into()));
         }
         history.push(Play { key, action, time });

@@ -19,7 +19,13 @@ pub enum Method {
 }
 
 impl Method {
-    pub const ALL: [Method; 5] = [Method::Caql, Method::NoCoord, Method::Greedy, Method::Central, Method::Qmdp];
+    pub const ALL: [Method; 5] = [
+        Method::Caql,
+        Method::NoCoord,
+        Method::Greedy,
+        Method::Central,
+        Method::Qmdp,
+    ];
     pub fn name(self) -> &'static str {
         match self {
             Method::Caql => "caql",
@@ -112,7 +118,14 @@ pub struct Config {
 impl Default for Config {
     fn default() -> Self {
         Config {
-            game: GameConfig { scenario: "mit".into(), robots: 2, sensing: SensingKind::Camera, p_cell: 0.8, p_dir: 0.9, gamma: 0.95 },
+            game: GameConfig {
+                scenario: "mit".into(),
+                robots: 2,
+                sensing: SensingKind::Camera,
+                p_cell: 0.8,
+                p_dir: 0.9,
+                gamma: 0.95,
+            },
             learn: LearnConfig {
                 method: Method::Caql,
                 form: Form::SemiGradient,
@@ -130,8 +143,18 @@ impl Default for Config {
                 delta_scale: 100_000.0,
                 log_every: 10_000,
             },
-            abap: AbapConfig { m: 12, k: 3, history: 100_000, metric: Metric::L2 },
-            eval: EvalConfig { trials: 2000, horizon: 250, batch: 250, seed: 1_000_003 },
+            abap: AbapConfig {
+                m: 12,
+                k: 3,
+                history: 20_000,
+                metric: Metric::L2,
+            },
+            eval: EvalConfig {
+                trials: 2000,
+                horizon: 250,
+                batch: 250,
+                seed: 1_000_003,
+            },
             memory_limit_bytes: 8 << 30,
         }
     }
@@ -141,7 +164,11 @@ impl Config {
     /// Reads a config: defaults, then the file's values, then each `key=value` override.
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
         match path {
-            Some(p) => Config::from_text(Some(&crate::error::read_text(p)?), &p.display().to_string(), overrides),
+            Some(p) => Config::from_text(
+                Some(&crate::error::read_text(p)?),
+                &p.display().to_string(),
+                overrides,
+            ),
             None => Config::from_text(None, "--set", overrides),
         }
     }
@@ -151,12 +178,19 @@ impl Config {
         let origin = origin.to_string();
         let mut value = toml::Value::try_from(Config::default()).expect("defaults serialise");
         if let Some(text) = text {
-            let file: toml::Table = text.parse().map_err(|e: toml::de::Error| Error::invalid(origin.clone(), one_line(&e.to_string())))?;
+            let file: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+                Error::invalid(origin.clone(), one_line(&e.to_string()))
+            })?;
             merge(&mut value, toml::Value::Table(file), "", &origin)?;
         }
         for o in overrides {
-            let (key, raw) = o.split_once('=').ok_or_else(|| Error::invalid("--set", format!("'{o}' is not key=value")))?;
-            let parsed: toml::Value = format!("v = {raw}").parse::<toml::Table>().map(|mut t| t.remove("v").unwrap()).unwrap_or_else(|_| toml::Value::String(raw.to_string()));
+            let (key, raw) = o
+                .split_once('=')
+                .ok_or_else(|| Error::invalid("--set", format!("'{o}' is not key=value")))?;
+            let parsed: toml::Value = format!("v = {raw}")
+                .parse::<toml::Table>()
+                .map(|mut t| t.remove("v").unwrap())
+                .unwrap_or_else(|_| toml::Value::String(raw.to_string()));
             let mut patch = parsed;
             for part in key.trim().split('.').rev() {
                 let mut t = toml::Table::new();
@@ -165,19 +199,29 @@ impl Config {
             }
             merge(&mut value, patch, "", &format!("--set {key}"))?;
         }
-        let cfg: Config = value.try_into().map_err(|e: toml::de::Error| Error::invalid(origin.clone(), one_line(&e.to_string())))?;
+        let cfg: Config = value.try_into().map_err(|e: toml::de::Error| {
+            Error::invalid(origin.clone(), one_line(&e.to_string()))
+        })?;
         cfg.check(&origin)?;
         Ok(cfg)
     }
 
     /// Range checks, naming the key.
     pub fn check(&self, origin: &str) -> Result<()> {
-        let bad = |key: &str, msg: String| Err(Error::invalid(origin.to_string(), format!("{key}: {msg}")));
+        let bad = |key: &str, msg: String| {
+            Err(Error::invalid(origin.to_string(), format!("{key}: {msg}")))
+        };
         let l = &self.learn;
         if !(0.0..1.0).contains(&self.game.gamma) {
-            return bad("game.gamma", format!("must be in [0, 1), not {}", self.game.gamma));
+            return bad(
+                "game.gamma",
+                format!("must be in [0, 1), not {}", self.game.gamma),
+            );
         }
-        for (k, v) in [("game.p_cell", self.game.p_cell), ("game.p_dir", self.game.p_dir)] {
+        for (k, v) in [
+            ("game.p_cell", self.game.p_cell),
+            ("game.p_dir", self.game.p_dir),
+        ] {
             if !(v > 0.0 && v <= 1.0) {
                 return bad(k, format!("must be in (0, 1], not {v}"));
             }
@@ -186,12 +230,28 @@ impl Config {
             return bad("learn.envs", "must be at least 1".into());
         }
         if self.eval.trials == 0 || self.eval.horizon == 0 || self.eval.batch == 0 {
-            return bad("eval", "trials, horizon and batch must be at least 1".into());
+            return bad(
+                "eval",
+                "trials, horizon and batch must be at least 1".into(),
+            );
         }
         if !(l.alpha_power > 0.5 && l.alpha_power <= 1.0) {
-            return bad("learn.alpha_power", format!("must be in (0.5, 1] so that sum alpha = inf and sum alpha^2 < inf, not {}", l.alpha_power));
+            return bad(
+                "learn.alpha_power",
+                format!(
+                    "must be in (0.5, 1] so that sum alpha = inf and sum alpha^2 < inf, not {}",
+                    l.alpha_power
+                ),
+            );
         }
-        for (k, v) in [("learn.alpha0", l.alpha0), ("learn.tau0", l.tau0), ("learn.alpha_scale", l.alpha_scale), ("learn.eps_scale", l.eps_scale), ("learn.tau_scale", l.tau_scale), ("learn.delta_scale", l.delta_scale)] {
+        for (k, v) in [
+            ("learn.alpha0", l.alpha0),
+            ("learn.tau0", l.tau0),
+            ("learn.alpha_scale", l.alpha_scale),
+            ("learn.eps_scale", l.eps_scale),
+            ("learn.tau_scale", l.tau_scale),
+            ("learn.delta_scale", l.delta_scale),
+        ] {
             if !(v > 0.0 && v.is_finite()) {
                 return bad(k, format!("must be a positive number, not {v}"));
             }
@@ -200,7 +260,10 @@ impl Config {
             return bad("learn.eps0", format!("must be in [0, 1], not {}", l.eps0));
         }
         if !(l.delta0 >= 0.0 && l.delta0.is_finite()) {
-            return bad("learn.delta0", format!("must be a number >= 0, not {}", l.delta0));
+            return bad(
+                "learn.delta0",
+                format!("must be a number >= 0, not {}", l.delta0),
+            );
         }
         if l.log_every == 0 {
             return bad("learn.log_every", "must be at least 1".into());
@@ -242,19 +305,42 @@ fn merge(base: &mut toml::Value, patch: toml::Value, path: &str, origin: &str) -
     match (base, patch) {
         (toml::Value::Table(b), toml::Value::Table(p)) => {
             for (k, v) in p {
-                let key = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                let key = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
                 let Some(slot) = b.get_mut(&k) else {
                     let known: Vec<&String> = b.keys().collect();
-                    return Err(Error::invalid(origin, format!("unknown key '{key}' (known here: {})", known.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "))));
+                    return Err(Error::invalid(
+                        origin,
+                        format!(
+                            "unknown key '{key}' (known here: {})",
+                            known
+                                .iter()
+                                .map(|s| s.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    ));
                 };
                 merge(slot, v, &key, origin)?;
             }
             Ok(())
         }
         (b, p) => {
-            let same = std::mem::discriminant(b) == std::mem::discriminant(&p) || matches!((&*b, &p), (toml::Value::Float(_), toml::Value::Integer(_)));
+            let same = std::mem::discriminant(b) == std::mem::discriminant(&p)
+                || matches!((&*b, &p), (toml::Value::Float(_), toml::Value::Integer(_)));
             if !same {
-                return Err(Error::invalid(origin, format!("key '{path}' must be a {}, not {} '{}'", b.type_str(), p.type_str(), p)));
+                return Err(Error::invalid(
+                    origin,
+                    format!(
+                        "key '{path}' must be a {}, not {} '{}'",
+                        b.type_str(),
+                        p.type_str(),
+                        p
+                    ),
+                ));
             }
             *b = match (&*b, p) {
                 (toml::Value::Float(_), toml::Value::Integer(i)) => toml::Value::Float(i as f64),

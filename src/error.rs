@@ -33,16 +33,28 @@ pub enum Error {
         source: std::io::Error,
     },
     /// A model or table that would not fit the memory limit, estimated before allocating.
-    #[error("{what} needs {need} bytes, more than the limit of {limit} bytes (set memory_limit_bytes to raise it)")]
-    TooLarge { what: String, need: u128, limit: u128 },
+    #[error(
+        "{what} needs {need} bytes, more than the limit of {limit} bytes (set memory_limit_bytes to raise it)"
+    )]
+    TooLarge {
+        what: String,
+        need: u128,
+        limit: u128,
+    },
 }
 
 impl Error {
     pub fn invalid(origin: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::Invalid { origin: origin.into(), msg: msg.into() }
+        Error::Invalid {
+            origin: origin.into(),
+            msg: msg.into(),
+        }
     }
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
 }
 
@@ -52,6 +64,9 @@ pub type Result<T> = std::result::Result<T, Error>;
 pub fn read_text(path: &std::path::Path) -> Result<String> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     String::from_utf8(bytes).map_err(|e| {
-        Error::invalid(path.display().to_string(), format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()))
+        Error::invalid(
+            path.display().to_string(),
+            format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+        )
     })
 }

@@ -27,7 +27,11 @@ pub struct BeliefKey {
 
 impl Default for BeliefKey {
     fn default() -> Self {
-        BeliefKey { len: 0, idx: [0; KEY_LEN], p: [0.0; KEY_LEN] }
+        BeliefKey {
+            len: 0,
+            idx: [0; KEY_LEN],
+            p: [0.0; KEY_LEN],
+        }
     }
 }
 
@@ -37,7 +41,10 @@ impl BeliefKey {
         let mut v: Vec<(u32, f32)> = pairs.into_iter().collect();
         assert!(v.len() <= KEY_LEN, "a key holds at most {KEY_LEN} entries");
         v.sort_unstable_by_key(|e| e.0);
-        let mut k = BeliefKey { len: v.len() as u8, ..Default::default() };
+        let mut k = BeliefKey {
+            len: v.len() as u8,
+            ..Default::default()
+        };
         for (i, (x, p)) in v.into_iter().enumerate() {
             k.idx[i] = x;
             k.p[i] = p;
@@ -49,7 +56,9 @@ impl BeliefKey {
     pub fn top(idx: &[u32], p: &[f32]) -> BeliefKey {
         let mut order: Vec<usize> = (0..idx.len()).collect();
         if order.len() > KEY_LEN {
-            order.select_nth_unstable_by(KEY_LEN - 1, |&a, &b| p[b].total_cmp(&p[a]).then(idx[a].cmp(&idx[b])));
+            order.select_nth_unstable_by(KEY_LEN - 1, |&a, &b| {
+                p[b].total_cmp(&p[a]).then(idx[a].cmp(&idx[b]))
+            });
             order.truncate(KEY_LEN);
         }
         BeliefKey::from_pairs(order.into_iter().map(|i| (idx[i], p[i])))
@@ -61,7 +70,10 @@ impl BeliefKey {
 
     /// The largest entry (ties to the lower joint state).
     pub fn mode(&self) -> (u32, f32) {
-        self.entries().fold((u32::MAX, f32::NEG_INFINITY), |best, e| if e.1 > best.1 { e } else { best })
+        self.entries()
+            .fold((u32::MAX, f32::NEG_INFINITY), |best, e| {
+                if e.1 > best.1 { e } else { best }
+            })
     }
 
     pub fn get(&self, x: u32) -> f32 {
@@ -137,14 +149,69 @@ impl PartialOrd for Near {
 impl Ord for Near {
     /// "Less" is nearer: smaller distance, then more recent.
     fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        self.dist.total_cmp(&o.dist).then(o.time.cmp(&self.time)).then(o.seq.cmp(&self.seq))
+        self.dist
+            .total_cmp(&o.dist)
+            .then(o.time.cmp(&self.time))
+            .then(o.seq.cmp(&self.seq))
     }
 }
 
 #[derive(Debug, Default, Clone)]
 struct Group {
-    /// (mode probability bits, slot), increasing: positive f32 order as their bits.
-    plays: BTreeSet<(u32, u32)>,
+    /// (mode probability bits, !seq, slot), increasing: positive f32 order as their bits, and
+    /// plays with equal mode probability come newest first.
+    plays: BTreeSet<(u32, u64, u32)>,
+}
+
+/// One query's state: the m best so far.
+struct Search<'a> {
+    h: &'a History,
+    q: &'a BeliefKey,
+    m: usize,
+    best: &'a mut BinaryHeap<Near>,
+}
+
+impl Search<'_> {
+    fn worst(&self) -> f64 {
+        if self.best.len() < self.m {
+            f64::INFINITY
+        } else {
+            self.best.peek().unwrap().dist
+        }
+    }
+
+    /// Offers the plays of one run (equal mode probability `bits`, lower bound `bound`),
+    /// newest first. Returns false when the bound already passes the m-th best, so that no
+    /// run further out in this direction can enter.
+    fn run(&mut self, g: &Group, bits: u32, bound: f64) -> bool {
+        if bound > self.worst() {
+            return false;
+        }
+        for &(_, inv_seq, slot) in g.plays.range((bits, 0, 0)..(bits.saturating_add(1), 0, 0)) {
+            let seq = !inv_seq;
+            if self.best.len() == self.m {
+                let w = *self.best.peek().unwrap();
+                // Older than the m-th best with a bound no better than it: so is the rest of the run.
+                if bound == w.dist && seq < w.seq {
+                    break;
+                }
+            }
+            let p = &self.h.plays[slot as usize];
+            let n = Near {
+                dist: self.h.metric.distance(self.q, &p.key),
+                time: p.time,
+                seq,
+                slot,
+            };
+            if self.best.len() < self.m {
+                self.best.push(n);
+            } else if n < *self.best.peek().unwrap() {
+                self.best.pop();
+                self.best.push(n);
+            }
+        }
+        true
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -163,7 +230,16 @@ pub struct History {
 
 impl History {
     pub fn new(capacity: usize, metric: Metric) -> History {
-        History { capacity: capacity.max(1), metric, plays: Vec::new(), seqs: Vec::new(), pushed: 0, next: 0, groups: HashMap::new(), by_min: BTreeSet::new() }
+        History {
+            capacity: capacity.max(1),
+            metric,
+            plays: Vec::new(),
+            seqs: Vec::new(),
+            pushed: 0,
+            next: 0,
+            groups: HashMap::new(),
+            by_min: BTreeSet::new(),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -184,22 +260,29 @@ impl History {
 
     /// The plays from oldest to newest (for checkpoints).
     pub fn in_order(&self) -> impl Iterator<Item = &Play> {
-        let (a, b) = self.plays.split_at(if self.plays.len() == self.capacity { self.next } else { 0 });
+        let (a, b) = self.plays.split_at(if self.plays.len() == self.capacity {
+            self.next
+        } else {
+            0
+        });
         b.iter().chain(a.iter())
     }
 
     fn group_min(&self, mode: u32) -> Option<u32> {
-        self.groups.get(&mode).and_then(|g| g.plays.first().map(|e| e.0))
+        self.groups
+            .get(&mode)
+            .and_then(|g| g.plays.first().map(|e| e.0))
     }
 
     fn index(&mut self, slot: u32, add: bool) {
         let (mode, hm) = self.plays[slot as usize].key.mode();
+        let inv_seq = !self.seqs[slot as usize];
         let before = self.group_min(mode);
         let g = self.groups.entry(mode).or_default();
         if add {
-            g.plays.insert((hm.to_bits(), slot));
+            g.plays.insert((hm.to_bits(), inv_seq, slot));
         } else {
-            g.plays.remove(&(hm.to_bits(), slot));
+            g.plays.remove(&(hm.to_bits(), inv_seq, slot));
             if g.plays.is_empty() {
                 self.groups.remove(&mode);
             }
@@ -238,59 +321,61 @@ impl History {
         if m == 0 {
             return Vec::new();
         }
-        let worst = |best: &BinaryHeap<Near>| if best.len() < m { f64::INFINITY } else { best.peek().unwrap().dist };
-        let offer = |best: &mut BinaryHeap<Near>, slot: u32| {
-            let p = &self.plays[slot as usize];
-            let n = Near { dist: self.metric.distance(q, &p.key), time: p.time, seq: self.seqs[slot as usize], slot };
-            if best.len() < m {
-                best.push(n);
-            } else if n < *best.peek().unwrap() {
-                best.pop();
-                best.push(n);
-            }
+        let mut search = Search {
+            h: self,
+            q,
+            m,
+            best: &mut best,
         };
-        // Groups whose mode is in the query's key: walk outward from b(y).
+        // Groups whose mode is in the query's key: walk outward from b(y), one run of equal h(y) at a time.
         for (y, by) in q.entries() {
-            let Some(g) = self.groups.get(&y) else { continue };
-            let pivot = (by.to_bits(), 0u32);
-            let mut up = g.plays.range(pivot..);
-            let mut down = g.plays.range(..pivot).rev();
-            let (mut nu, mut nd) = (up.next(), down.next());
+            let Some(g) = self.groups.get(&y) else {
+                continue;
+            };
+            let pivot = by.to_bits();
+            let mut up = g.plays.range((pivot, 0, 0)..).next().map(|e| e.0);
+            let mut down = g.plays.range(..(pivot, 0, 0)).next_back().map(|e| e.0);
             loop {
-                let bu = nu.map(|e| self.metric.term(by, f32::from_bits(e.0)));
-                let bd = nd.map(|e| self.metric.term(by, f32::from_bits(e.0)));
+                let bu = up.map(|b| self.metric.term(by, f32::from_bits(b)));
+                let bd = down.map(|b| self.metric.term(by, f32::from_bits(b)));
                 let take_up = match (bu, bd) {
                     (None, None) => break,
                     (Some(u), Some(d)) => u <= d,
                     (Some(_), None) => true,
                     (None, Some(_)) => false,
                 };
-                let bound = if take_up { bu.unwrap() } else { bd.unwrap() };
-                if bound > worst(&best) {
-                    break;
-                }
                 if take_up {
-                    offer(&mut best, nu.unwrap().1);
-                    nu = up.next();
+                    let b = up.unwrap();
+                    if !search.run(g, b, bu.unwrap()) {
+                        up = None;
+                    } else {
+                        up = g.plays.range((b + 1, 0, 0)..).next().map(|e| e.0);
+                    }
                 } else {
-                    offer(&mut best, nd.unwrap().1);
-                    nd = down.next();
+                    let b = down.unwrap();
+                    if !search.run(g, b, bd.unwrap()) {
+                        down = None;
+                    } else {
+                        down = g.plays.range(..(b, 0, 0)).next_back().map(|e| e.0);
+                    }
                 }
             }
         }
-        // The other groups: b(y) = 0, so the bound is h(y)'s own term.
+        // The other groups: b(y) = 0, so the bound is h(y)'s own term, smallest first.
         for &(min_bits, y) in &self.by_min {
-            if self.metric.term(0.0, f32::from_bits(min_bits)) > worst(&best) {
+            if self.metric.term(0.0, f32::from_bits(min_bits)) > search.worst() {
                 break;
             }
             if q.idx[..q.len as usize].binary_search(&y).is_ok() {
                 continue;
             }
-            for &(bits, slot) in &self.groups[&y].plays {
-                if self.metric.term(0.0, f32::from_bits(bits)) > worst(&best) {
+            let g = &self.groups[&y];
+            let mut next = Some(min_bits);
+            while let Some(b) = next {
+                if !search.run(g, b, self.metric.term(0.0, f32::from_bits(b))) {
                     break;
                 }
-                offer(&mut best, slot);
+                next = g.plays.range((b + 1, 0, 0)..).next().map(|e| e.0);
             }
         }
         best.into_sorted_vec()
@@ -298,7 +383,17 @@ impl History {
 
     /// The same answer by scanning every play (the index's reference).
     pub fn nearest_scan(&self, q: &BeliefKey, m: usize) -> Vec<Near> {
-        let mut all: Vec<Near> = self.plays.iter().enumerate().map(|(s, p)| Near { dist: self.metric.distance(q, &p.key), time: p.time, seq: self.seqs[s], slot: s as u32 }).collect();
+        let mut all: Vec<Near> = self
+            .plays
+            .iter()
+            .enumerate()
+            .map(|(s, p)| Near {
+                dist: self.metric.distance(q, &p.key),
+                time: p.time,
+                seq: self.seqs[s],
+                slot: s as u32,
+            })
+            .collect();
         all.sort();
         all.truncate(m);
         all

@@ -2,8 +2,8 @@
 //! observability (Melo & Ribeiro, ICRA 2008), with batched belief tracking.
 
 pub mod backend;
-pub mod checkpoint;
 pub mod belief;
+pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod history;

@@ -50,7 +50,11 @@ impl Stream {
     }
 
     pub fn state(&self, seed: u64) -> StreamState {
-        StreamState { seed, stream: self.0.get_stream(), word_pos: self.0.get_word_pos() }
+        StreamState {
+            seed,
+            stream: self.0.get_stream(),
+            word_pos: self.0.get_word_pos(),
+        }
     }
 
     pub fn restore(s: &StreamState) -> Stream {

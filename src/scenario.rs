@@ -15,12 +15,42 @@ pub struct Scenario {
 }
 
 pub const SCENARIOS: [Scenario; 6] = [
-    Scenario { id: "isr", label: "ISR*", text: include_str!("../configs/maps/isr.map"), paper: ((9.916, 100.0), (5.976, 100.0)) },
-    Scenario { id: "mit", label: "MIT", text: include_str!("../configs/maps/mit.map"), paper: ((6.963, 100.0), (3.992, 100.0)) },
-    Scenario { id: "pentagon", label: "PENTAGON", text: include_str!("../configs/maps/pentagon.map"), paper: ((9.275, 100.0), (5.036, 100.0)) },
-    Scenario { id: "cit", label: "CIT", text: include_str!("../configs/maps/cit.map"), paper: ((5.900, 100.0), (3.666, 99.90)) },
-    Scenario { id: "suny", label: "SUNY", text: include_str!("../configs/maps/suny.map"), paper: ((1.800, 100.0), (0.090, 94.85)) },
-    Scenario { id: "cmu", label: "CMU*", text: include_str!("../configs/maps/cmu.map"), paper: ((1.628, 100.0), (0.438, 99.10)) },
+    Scenario {
+        id: "isr",
+        label: "ISR*",
+        text: include_str!("../configs/maps/isr.map"),
+        paper: ((9.916, 100.0), (5.976, 100.0)),
+    },
+    Scenario {
+        id: "mit",
+        label: "MIT",
+        text: include_str!("../configs/maps/mit.map"),
+        paper: ((6.963, 100.0), (3.992, 100.0)),
+    },
+    Scenario {
+        id: "pentagon",
+        label: "PENTAGON",
+        text: include_str!("../configs/maps/pentagon.map"),
+        paper: ((9.275, 100.0), (5.036, 100.0)),
+    },
+    Scenario {
+        id: "cit",
+        label: "CIT",
+        text: include_str!("../configs/maps/cit.map"),
+        paper: ((5.900, 100.0), (3.666, 99.90)),
+    },
+    Scenario {
+        id: "suny",
+        label: "SUNY",
+        text: include_str!("../configs/maps/suny.map"),
+        paper: ((1.800, 100.0), (0.090, 94.85)),
+    },
+    Scenario {
+        id: "cmu",
+        label: "CMU*",
+        text: include_str!("../configs/maps/cmu.map"),
+        paper: ((1.628, 100.0), (0.438, 99.10)),
+    },
 ];
 
 pub fn find(id: &str) -> Option<&'static Scenario> {
@@ -39,5 +69,11 @@ pub fn load_map(name: &str) -> Result<Map> {
         return Map::read(p);
     }
     let ids: Vec<&str> = SCENARIOS.iter().map(|s| s.id).collect();
-    Err(Error::invalid("scenario", format!("unknown scenario '{name}' (known: {}; or give a map file path)", ids.join(" "))))
+    Err(Error::invalid(
+        "scenario",
+        format!(
+            "unknown scenario '{name}' (known: {}; or give a map file path)",
+            ids.join(" ")
+        ),
+    ))
 }

@@ -7,7 +7,15 @@ use crate::model::team::TeamGame;
 /// The initial belief: each robot uniform outside its goal cell, the product restricted to
 /// valid joint states and renormalised.
 pub fn initial(game: &TeamGame) -> Vec<f64> {
-    let mut b: Vec<f64> = (0..game.joint_states).map(|x| if game.initial_weight(&game.decode(x)) { 1.0 } else { 0.0 }).collect();
+    let mut b: Vec<f64> = (0..game.joint_states)
+        .map(|x| {
+            if game.initial_weight(&game.decode(x)) {
+                1.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
     let z: f64 = b.iter().sum();
     b.iter_mut().for_each(|p| *p /= z);
     b
@@ -29,7 +37,17 @@ pub fn predict(game: &TeamGame, b: &[f64], u: usize) -> Vec<f64> {
 /// renormalised, is returned (SPEC section 3).
 pub fn update(game: &TeamGame, b: &[f64], u: usize, z: &[u32]) -> (Vec<f64>, bool) {
     let pred = predict(game, b, u);
-    let mut post: Vec<f64> = pred.iter().enumerate().map(|(y, &p)| if p == 0.0 { 0.0 } else { p * game.likelihood(&game.decode(y), z) }).collect();
+    let mut post: Vec<f64> = pred
+        .iter()
+        .enumerate()
+        .map(|(y, &p)| {
+            if p == 0.0 {
+                0.0
+            } else {
+                p * game.likelihood(&game.decode(y), z)
+            }
+        })
+        .collect();
     let norm: f64 = post.iter().sum();
     if norm > 0.0 && norm.is_finite() {
         post.iter_mut().for_each(|p| *p /= norm);
@@ -42,5 +60,8 @@ pub fn update(game: &TeamGame, b: &[f64], u: usize, z: &[u32]) -> (Vec<f64>, boo
 
 /// Shannon entropy in nats.
 pub fn entropy(b: impl IntoIterator<Item = f64>) -> f64 {
-    b.into_iter().filter(|&p| p > 0.0).map(|p| -p * p.ln()).sum()
+    b.into_iter()
+        .filter(|&p| p > 0.0)
+        .map(|p| -p * p.ln())
+        .sum()
 }

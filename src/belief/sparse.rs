@@ -44,8 +44,13 @@ pub struct Initial {
 
 impl Initial {
     pub fn new(game: &TeamGame) -> Initial {
-        let mask: Vec<bool> = (0..game.joint_states).map(|x| game.initial_weight(&game.decode(x))).collect();
-        let support: Vec<u32> = (0..game.joint_states).filter(|&x| mask[x]).map(|x| x as u32).collect();
+        let mask: Vec<bool> = (0..game.joint_states)
+            .map(|x| game.initial_weight(&game.decode(x)))
+            .collect();
+        let support: Vec<u32> = (0..game.joint_states)
+            .filter(|&x| mask[x])
+            .map(|x| x as u32)
+            .collect();
         let p = 1.0 / support.len() as f32;
         Initial { support, mask, p }
     }
@@ -82,8 +87,21 @@ impl CpuBackend {
             pre.extend(l);
             pre_start.push(pre.len() as u32);
         }
-        let beliefs = vec![SparseBelief { initial: true, ..Default::default() }; envs];
-        CpuBackend { game, init, pre_start, pre, prev: beliefs.clone(), beliefs }
+        let beliefs = vec![
+            SparseBelief {
+                initial: true,
+                ..Default::default()
+            };
+            envs
+        ];
+        CpuBackend {
+            game,
+            init,
+            pre_start,
+            pre,
+            prev: beliefs.clone(),
+            beliefs,
+        }
     }
 
     pub fn game(&self) -> &TeamGame {
@@ -101,8 +119,14 @@ impl CpuBackend {
     /// `sum_x P(y|x,u) b(x)` for one joint state `y`.
     fn pull(&self, b: &SparseBelief, y: &Tuple, u: usize) -> f32 {
         let g = &*self.game;
-        let mut sum = if g.collides(y, u) { b.get(g.encode(y), &self.init) } else { 0.0 };
-        let lists: Vec<&[(u32, f32)]> = (0..g.robots).map(|i| self.predecessors(y[i], g.action_of(u, i))).collect();
+        let mut sum = if g.collides(y, u) {
+            b.get(g.encode(y), &self.init)
+        } else {
+            0.0
+        };
+        let lists: Vec<&[(u32, f32)]> = (0..g.robots)
+            .map(|i| self.predecessors(y[i], g.action_of(u, i)))
+            .collect();
         if lists.iter().any(|l| l.is_empty()) {
             return sum;
         }
@@ -139,7 +163,11 @@ impl CpuBackend {
     fn push_predict(&self, b: &SparseBelief, u: usize) -> SparseBelief {
         let g = &*self.game;
         let mut acc: std::collections::BTreeMap<u32, f32> = std::collections::BTreeMap::new();
-        let mut add = |x: usize, bx: f32| g.for_each_successor(x, u, |y, q| *acc.entry(y as u32).or_insert(0.0) += q as f32 * bx);
+        let mut add = |x: usize, bx: f32| {
+            g.for_each_successor(x, u, |y, q| {
+                *acc.entry(y as u32).or_insert(0.0) += q as f32 * bx
+            })
+        };
         if b.initial {
             for &x in &self.init.support {
                 add(x as usize, self.init.p);
@@ -150,13 +178,23 @@ impl CpuBackend {
             }
         }
         let total: f64 = acc.values().map(|&v| v as f64).sum();
-        SparseBelief { initial: false, idx: acc.keys().copied().collect(), p: acc.values().map(|&v| (v as f64 / total) as f32).collect() }
+        SparseBelief {
+            initial: false,
+            idx: acc.keys().copied().collect(),
+            p: acc.values().map(|&v| (v as f64 / total) as f32).collect(),
+        }
     }
 
     fn filter_one(&self, b: &SparseBelief, u: usize, z: &[u32]) -> (SparseBelief, bool) {
         let g = &*self.game;
         let cands: Vec<Vec<(usize, f32)>> = (0..g.robots)
-            .map(|i| g.robot_states_for(z[i] as usize).into_iter().map(|s| (s, g.robot_likelihood(s, z[i] as usize) as f32)).filter(|c| c.1 > 0.0).collect())
+            .map(|i| {
+                g.robot_states_for(z[i] as usize)
+                    .into_iter()
+                    .map(|s| (s, g.robot_likelihood(s, z[i] as usize) as f32))
+                    .filter(|c| c.1 > 0.0)
+                    .collect()
+            })
             .collect();
         let mut out: Vec<(u32, f32)> = Vec::new();
         if cands.iter().all(|c| !c.is_empty()) {
@@ -194,7 +232,14 @@ impl CpuBackend {
         }
         out.sort_unstable_by_key(|e| e.0);
         let inv = 1.0 / norm;
-        (SparseBelief { initial: false, idx: out.iter().map(|e| e.0).collect(), p: out.iter().map(|e| (e.1 as f64 * inv) as f32).collect() }, false)
+        (
+            SparseBelief {
+                initial: false,
+                idx: out.iter().map(|e| e.0).collect(),
+                p: out.iter().map(|e| (e.1 as f64 * inv) as f32).collect(),
+            },
+            false,
+        )
     }
 
     fn for_each_entry(&self, b: &SparseBelief, mut f: impl FnMut(usize, f32)) {
@@ -232,7 +277,10 @@ impl Backend for CpuBackend {
 
     fn reset(&mut self, envs: &[usize]) {
         for &e in envs {
-            self.beliefs[e] = SparseBelief { initial: true, ..Default::default() };
+            self.beliefs[e] = SparseBelief {
+                initial: true,
+                ..Default::default()
+            };
         }
     }
 
@@ -240,7 +288,17 @@ impl Backend for CpuBackend {
         let n = self.game.robots;
         let results: Vec<Option<(SparseBelief, bool)>> = (0..self.beliefs.len())
             .into_par_iter()
-            .map(|e| if skip[e] { None } else { Some(self.filter_one(&self.beliefs[e], actions[e] as usize, &obs[e * n..(e + 1) * n])) })
+            .map(|e| {
+                if skip[e] {
+                    None
+                } else {
+                    Some(self.filter_one(
+                        &self.beliefs[e],
+                        actions[e] as usize,
+                        &obs[e * n..(e + 1) * n],
+                    ))
+                }
+            })
             .collect();
         let mut report = FilterReport::default();
         for (e, r) in results.into_iter().enumerate() {
@@ -257,29 +315,40 @@ impl Backend for CpuBackend {
 
     fn q_values(&self, theta: &[f32], out: &mut [f32]) {
         let na = self.game.joint_actions;
-        out.par_chunks_mut(na).zip(self.beliefs.par_iter()).for_each(|(q, b)| {
-            q.fill(0.0);
-            self.for_each_entry(b, |x, p| {
-                let row = &theta[x * na..(x + 1) * na];
-                for (qu, &t) in q.iter_mut().zip(row) {
-                    *qu += p * t;
-                }
+        out.par_chunks_mut(na)
+            .zip(self.beliefs.par_iter())
+            .for_each(|(q, b)| {
+                q.fill(0.0);
+                self.for_each_entry(b, |x, p| {
+                    let row = &theta[x * na..(x + 1) * na];
+                    for (qu, &t) in q.iter_mut().zip(row) {
+                        *qu += p * t;
+                    }
+                });
             });
-        });
     }
 
     fn keys(&self, out: &mut [BeliefKey]) {
-        out.par_iter_mut().zip(self.beliefs.par_iter()).for_each(|(k, b)| {
-            *k = if b.initial {
-                let n = self.init.support.len().min(KEY_LEN);
-                BeliefKey::from_pairs(self.init.support[..n].iter().map(|&x| (x, self.init.p)))
-            } else {
-                BeliefKey::top(&b.idx, &b.p)
-            };
-        });
+        out.par_iter_mut()
+            .zip(self.beliefs.par_iter())
+            .for_each(|(k, b)| {
+                *k = if b.initial {
+                    let n = self.init.support.len().min(KEY_LEN);
+                    BeliefKey::from_pairs(self.init.support[..n].iter().map(|&x| (x, self.init.p)))
+                } else {
+                    BeliefKey::top(&b.idx, &b.p)
+                };
+            });
     }
 
-    fn apply_update(&self, theta: &mut [f32], form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]) {
+    fn apply_update(
+        &self,
+        theta: &mut [f32],
+        form: UpdateForm,
+        actions: &[u32],
+        coeff: &[f32],
+        target: &[f32],
+    ) {
         let na = self.game.joint_actions;
         match form {
             UpdateForm::SemiGradient => {
@@ -299,7 +368,9 @@ impl Backend for CpuBackend {
                         continue;
                     }
                     let a = actions[e] as usize;
-                    self.for_each_entry(b, |x, p| adds.push((x * na + a, coeff[e] * p * (target[e] - theta[x * na + a]))));
+                    self.for_each_entry(b, |x, p| {
+                        adds.push((x * na + a, coeff[e] * p * (target[e] - theta[x * na + a])))
+                    });
                 }
                 for (k, v) in adds {
                     theta[k] += v;

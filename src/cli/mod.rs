@@ -21,7 +21,11 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 #[derive(Parser)]
-#[command(name = "caql", version, about = "Coordinated approximate Q-learning for robot teams under partial observability")]
+#[command(
+    name = "caql",
+    version,
+    about = "Coordinated approximate Q-learning for robot teams under partial observability"
+)]
 pub struct Cli {
     /// No progress bars or step-by-step output.
     #[arg(long, global = true)]
@@ -98,11 +102,21 @@ pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
         if n == 0 {
             return Err(("--threads must be at least 1".into(), 2));
         }
-        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global();
     }
     dispatch(&cli).map_err(|e| {
-        let code = if e.downcast_ref::<Error>().is_some() || e.downcast_ref::<Usage>().is_some() { 2 } else { 1 };
-        let msg = e.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ");
+        let code = if e.downcast_ref::<Error>().is_some() || e.downcast_ref::<Usage>().is_some() {
+            2
+        } else {
+            1
+        };
+        let msg = e
+            .chain()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join(": ");
         (msg, code)
     })
 }
@@ -125,26 +139,56 @@ fn dispatch(cli: &Cli) -> Result<()> {
             print!("{}", show::draw(&map));
             Ok(())
         }
-        Cmd::Simulate { scenario, steps, seed, robots, sensing } => simulate(cli, scenario, *steps, *seed, *robots, sensing),
-        Cmd::Import { file, output, verify } => import_cmd(cli, file, output.as_deref(), *verify),
+        Cmd::Simulate {
+            scenario,
+            steps,
+            seed,
+            robots,
+            sensing,
+        } => simulate(cli, scenario, *steps, *seed, *robots, sensing),
+        Cmd::Import {
+            file,
+            output,
+            verify,
+        } => import_cmd(cli, file, output.as_deref(), *verify),
         Cmd::Train { config, set, out } => {
             let cfg = Config::load(Some(config), set)?;
-            let dir = out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-s{}", cfg.game.scenario, cfg.learn.method.name(), cfg.learn.seed)));
+            let dir = out.clone().unwrap_or_else(|| {
+                PathBuf::from(format!(
+                    "runs/{}-{}-s{}",
+                    cfg.game.scenario,
+                    cfg.learn.method.name(),
+                    cfg.learn.seed
+                ))
+            });
             train_run(cli, &cfg, &dir)?;
             Ok(())
         }
         Cmd::Eval { run, set } => eval_run(cli, run, set),
-        Cmd::Reproduce { quick, out, scenarios } => reproduce::reproduce(cli, *quick, out, scenarios),
+        Cmd::Reproduce {
+            quick,
+            out,
+            scenarios,
+        } => reproduce::reproduce(cli, *quick, out, scenarios),
     }
 }
 
 pub(crate) fn game_of(cfg: &Config) -> Result<Arc<TeamGame>> {
     let map = scenario::load_map(&cfg.game.scenario)?;
     let sensing = match cfg.game.sensing {
-        SensingKind::Camera => Sensing::Camera { p_cell: cfg.game.p_cell, p_dir: cfg.game.p_dir },
+        SensingKind::Camera => Sensing::Camera {
+            p_cell: cfg.game.p_cell,
+            p_dir: cfg.game.p_dir,
+        },
         SensingKind::Onboard => Sensing::Onboard,
     };
-    Ok(Arc::new(TeamGame::new(map, cfg.game.robots, sensing, cfg.game.gamma, cfg.memory_limit_bytes as u128)?))
+    Ok(Arc::new(TeamGame::new(
+        map,
+        cfg.game.robots,
+        sensing,
+        cfg.game.gamma,
+        cfg.memory_limit_bytes as u128,
+    )?))
 }
 
 pub(crate) fn bar(cli: &Cli, len: u64, what: &str) -> ProgressBar {
@@ -152,7 +196,13 @@ pub(crate) fn bar(cli: &Cli, len: u64, what: &str) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let pb = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
-    pb.set_style(ProgressStyle::with_template("{prefix:>18} [{bar:30}] {human_pos}/{human_len} {per_sec} eta {eta}").unwrap().progress_chars("=> "));
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>18} [{bar:30}] {human_pos}/{human_len} {per_sec} eta {eta}",
+        )
+        .unwrap()
+        .progress_chars("=> "),
+    );
     pb.set_prefix(what.to_string());
     pb
 }
@@ -160,35 +210,78 @@ pub(crate) fn bar(cli: &Cli, len: u64, what: &str) -> ProgressBar {
 fn scenarios(cli: &Cli) -> Result<()> {
     let mut rows = Vec::new();
     if !cli.json {
-        println!("{:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}", "id", "cells", "states", "joint states", "actions", "belief", "theta");
+        println!(
+            "{:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+            "id", "cells", "states", "joint states", "actions", "belief", "theta"
+        );
     }
     for s in &scenario::SCENARIOS {
         let map = scenario::load_map(s.id)?;
-        let game = TeamGame::new(map, 2, Sensing::Camera { p_cell: 0.8, p_dir: 0.9 }, 0.95, u128::MAX)?;
+        let game = TeamGame::new(
+            map,
+            2,
+            Sensing::Camera {
+                p_cell: 0.8,
+                p_dir: 0.9,
+            },
+            0.95,
+            u128::MAX,
+        )?;
         let belief = belief_bytes(game.joint_states);
         let theta = (game.joint_states * game.joint_actions * 4) as u128;
         if cli.json {
             rows.push(serde_json::json!({"id": s.id, "label": s.label, "cells": game.map.cells, "robot_states": game.s1, "joint_states": game.valid_joint_states(), "joint_state_indices": game.joint_states, "joint_actions": game.joint_actions, "belief_bytes": belief, "theta_bytes": theta}));
         } else {
-            println!("{:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}", s.label, game.map.cells, game.s1, game.valid_joint_states(), game.joint_actions, human(belief), human(theta));
+            println!(
+                "{:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+                s.label,
+                game.map.cells,
+                game.s1,
+                game.valid_joint_states(),
+                game.joint_actions,
+                human(belief),
+                human(theta)
+            );
         }
     }
     if cli.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        println!("(2 robots, camera sensing; belief: one environment's dense f32 belief; theta: the parameter table in f32)");
+        println!(
+            "(2 robots, camera sensing; belief: one environment's dense f32 belief; theta: the parameter table in f32)"
+        );
     }
     Ok(())
 }
 
 fn human(b: u128) -> String {
     let b = b as f64;
-    if b >= 1e9 { format!("{:.2} GB", b / 1e9) } else if b >= 1e6 { format!("{:.2} MB", b / 1e6) } else { format!("{:.1} kB", b / 1e3) }
+    if b >= 1e9 {
+        format!("{:.2} GB", b / 1e9)
+    } else if b >= 1e6 {
+        format!("{:.2} MB", b / 1e6)
+    } else {
+        format!("{:.1} kB", b / 1e3)
+    }
 }
 
-fn simulate(cli: &Cli, name: &str, steps: usize, seed: u64, robots: usize, sensing: &str) -> Result<()> {
+fn simulate(
+    cli: &Cli,
+    name: &str,
+    steps: usize,
+    seed: u64,
+    robots: usize,
+    sensing: &str,
+) -> Result<()> {
     let map = scenario::load_map(name)?;
-    let sensing = if sensing == "onboard" { Sensing::Onboard } else { Sensing::Camera { p_cell: 0.8, p_dir: 0.9 } };
+    let sensing = if sensing == "onboard" {
+        Sensing::Onboard
+    } else {
+        Sensing::Camera {
+            p_cell: 0.8,
+            p_dir: 0.9,
+        }
+    };
     let game = Arc::new(TeamGame::new(map, robots, sensing, 0.95, 8 << 30)?);
     let mut backend = train::cpu_backend(&game, 1);
     let mut env = Stream::for_env(seed, 0);
@@ -196,7 +289,10 @@ fn simulate(cli: &Cli, name: &str, steps: usize, seed: u64, robots: usize, sensi
     let mut x = game.start_state();
     let (mut total, mut collisions, mut right) = (0.0, 0, 0);
     if !cli.quiet && !cli.json {
-        println!("{:>5} {:<28} {:>7} {:>9} {:>8} {:>10}", "step", "joint action", "reward", "collided", "entropy", "mode=true");
+        println!(
+            "{:>5} {:<28} {:>7} {:>9} {:>8} {:>10}",
+            "step", "joint action", "reward", "collided", "entropy", "mode=true"
+        );
     }
     for step in 1..=steps {
         let u = pick.below(game.joint_actions);
@@ -204,7 +300,9 @@ fn simulate(cli: &Cli, name: &str, steps: usize, seed: u64, robots: usize, sensi
         total += r;
         collisions += collided as usize;
         let t = game.decode(y);
-        let obs: Vec<u32> = (0..game.robots).map(|i| game.observe_robot(t[i], &mut env) as u32).collect();
+        let obs: Vec<u32> = (0..game.robots)
+            .map(|i| game.observe_robot(t[i], &mut env) as u32)
+            .collect();
         if goal {
             backend.reset(&[0]);
             x = game.start_state();
@@ -214,17 +312,32 @@ fn simulate(cli: &Cli, name: &str, steps: usize, seed: u64, robots: usize, sensi
         }
         let b = backend.belief(0);
         let entropy = exact::entropy(b.iter().map(|e| e.1));
-        let mode = b.iter().fold((usize::MAX, -1.0), |m, e| if e.1 > m.1 { *e } else { m }).0;
+        let mode = b
+            .iter()
+            .fold((usize::MAX, -1.0), |m, e| if e.1 > m.1 { *e } else { m })
+            .0;
         right += (mode == x) as usize;
         if !cli.quiet && !cli.json {
-            let names: Vec<&str> = (0..game.robots).map(|i| ACTION_NAMES[game.action_of(u, i)]).collect();
-            println!("{step:>5} {:<28} {r:>7.1} {:>9} {entropy:>8.3} {:>10}", names.join(","), collided, if mode == x { "yes" } else { "no" });
+            let names: Vec<&str> = (0..game.robots)
+                .map(|i| ACTION_NAMES[game.action_of(u, i)])
+                .collect();
+            println!(
+                "{step:>5} {:<28} {r:>7.1} {:>9} {entropy:>8.3} {:>10}",
+                names.join(","),
+                collided,
+                if mode == x { "yes" } else { "no" }
+            );
         }
     }
     if cli.json {
-        println!("{}", serde_json::json!({"steps": steps, "total_reward": total, "collisions": collisions, "mode_right": right}));
+        println!(
+            "{}",
+            serde_json::json!({"steps": steps, "total_reward": total, "collisions": collisions, "mode_right": right})
+        );
     } else if !cli.quiet {
-        println!("total reward {total}, collisions {collisions}, most likely joint state right on {right} of {steps} steps");
+        println!(
+            "total reward {total}, collisions {collisions}, most likely joint state right on {right} of {steps} steps"
+        );
     }
     Ok(())
 }
@@ -232,17 +345,30 @@ fn simulate(cli: &Cli, name: &str, steps: usize, seed: u64, robots: usize, sensi
 fn import_cmd(cli: &Cli, file: &Path, output: Option<&Path>, verify: bool) -> Result<()> {
     let p = Pomdp::read(file)?;
     let mut map = import::import(&p).map_err(|m| Error::invalid(file.display().to_string(), m))?;
-    map.name = file.file_stem().map_or("imported".into(), |s| s.to_string_lossy().to_uppercase());
+    map.name = file
+        .file_stem()
+        .map_or("imported".into(), |s| s.to_string_lossy().to_uppercase());
     if verify {
         let g = navigation::file_model(&map);
         let (dt, dobs) = navigation::max_difference(&p, &g).expect("same shape by construction");
         if cli.json {
-            println!("{}", serde_json::json!({"file": file, "cells": map.cells, "max_t_difference": dt, "max_o_difference": dobs}));
+            println!(
+                "{}",
+                serde_json::json!({"file": file, "cells": map.cells, "max_t_difference": dt, "max_o_difference": dobs})
+            );
         } else {
-            println!("{}: {} cells, {} links; largest difference T {dt:.3e}, O {dobs:.3e}", file.display(), map.cells, map.links.len());
+            println!(
+                "{}: {} cells, {} links; largest difference T {dt:.3e}, O {dobs:.3e}",
+                file.display(),
+                map.cells,
+                map.links.len()
+            );
         }
         if dt > 1e-9 || dobs > 1e-9 {
-            bail!(Failed(format!("{}: the regenerated model differs from the file by more than 1e-9", file.display())));
+            bail!(Failed(format!(
+                "{}: the regenerated model differs from the file by more than 1e-9",
+                file.display()
+            )));
         }
     }
     if let Some(out) = output {
@@ -252,7 +378,9 @@ fn import_cmd(cli: &Cli, file: &Path, output: Option<&Path>, verify: bool) -> Re
             println!("wrote {} ({} cells)", out.display(), map.cells);
         }
     } else if !verify {
-        bail!(Usage("give -o <map> to write the map, or --verify to check the file".into()));
+        bail!(Usage(
+            "give -o <map> to write the map, or --verify to check the file".into()
+        ));
     }
     Ok(())
 }
@@ -272,13 +400,20 @@ pub(crate) fn train_run(cli: &Cli, cfg: &Config, dir: &Path) -> Result<train::Tr
     let game = game_of(cfg)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let started = std::time::Instant::now();
-    let pb = bar(cli, cfg.learn.transitions, &format!("train {}", cfg.learn.method.name()));
+    let pb = bar(
+        cli,
+        cfg.learn.transitions,
+        &format!("train {}", cfg.learn.method.name()),
+    );
     let trained = train::train(cfg, &game, &mut |d, _| pb.set_position(d));
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     write_run(cfg, &game, &trained, dir, wall)?;
     if cli.json {
-        println!("{}", serde_json::json!({"run": dir, "transitions": trained.transitions, "wall_s": wall, "final": trained.curve.last()}));
+        println!(
+            "{}",
+            serde_json::json!({"run": dir, "transitions": trained.transitions, "wall_s": wall, "final": trained.curve.last()})
+        );
     } else if !cli.quiet {
         let last = trained.curve.last();
         println!(
@@ -294,7 +429,13 @@ pub(crate) fn train_run(cli: &Cli, cfg: &Config, dir: &Path) -> Result<train::Tr
     Ok(trained)
 }
 
-fn write_run(cfg: &Config, game: &TeamGame, trained: &train::Trained, dir: &Path, wall: f64) -> Result<()> {
+fn write_run(
+    cfg: &Config,
+    game: &TeamGame,
+    trained: &train::Trained,
+    dir: &Path,
+    wall: f64,
+) -> Result<()> {
     let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
     w("config.toml", cfg.to_toml().as_bytes())?;
     let meta = serde_json::json!({
@@ -321,13 +462,30 @@ fn write_run(cfg: &Config, game: &TeamGame, trained: &train::Trained, dir: &Path
         metric: trained.history.metric(),
         plays: trained.history.len(),
     };
-    w("params.bin", &checkpoint::encode(&header, &trained.theta, &trained.history))?;
+    w(
+        "params.bin",
+        &checkpoint::encode(&header, &trained.theta, &trained.history),
+    )?;
     Ok(())
 }
 
-pub(crate) fn eval_stats(cli: &Cli, cfg: &Config, game: &Arc<TeamGame>, method: Method, theta: &[f32], history: &caql::history::History, t: u64) -> EvalStats {
-    let pb = bar(cli, cfg.eval.trials as u64, &format!("eval {}", method.name()));
-    let s = train::evaluate(cfg, game, method, theta, history, t, &mut |d, _| pb.set_position(d));
+pub(crate) fn eval_stats(
+    cli: &Cli,
+    cfg: &Config,
+    game: &Arc<TeamGame>,
+    method: Method,
+    theta: &[f32],
+    history: &caql::history::History,
+    t: u64,
+) -> EvalStats {
+    let pb = bar(
+        cli,
+        cfg.eval.trials as u64,
+        &format!("eval {}", method.name()),
+    );
+    let s = train::evaluate(cfg, game, method, theta, history, t, &mut |d, _| {
+        pb.set_position(d)
+    });
     pb.finish_and_clear();
     s
 }
@@ -335,19 +493,50 @@ pub(crate) fn eval_stats(cli: &Cli, cfg: &Config, game: &Arc<TeamGame>, method: 
 fn eval_run(cli: &Cli, run: &Path, set: &[String]) -> Result<()> {
     let cfg_path = run.join("config.toml");
     if !cfg_path.exists() {
-        return Err(Error::invalid(run.display().to_string(), "not a run folder (no config.toml)").into());
+        return Err(Error::invalid(
+            run.display().to_string(),
+            "not a run folder (no config.toml)",
+        )
+        .into());
     }
     let cfg = Config::load(Some(&cfg_path), set)?;
     let game = game_of(&cfg)?;
-    let params = if run.is_file() { run.to_path_buf() } else { run.join("params.bin") };
+    let params = if run.is_file() {
+        run.to_path_buf()
+    } else {
+        run.join("params.bin")
+    };
     let (header, theta, history) = checkpoint::read(&params)?;
     if header.joint_states != game.joint_states || header.joint_actions != game.joint_actions {
-        return Err(Error::invalid(params.display().to_string(), format!("parameters for {} x {}, but the config's game has {} x {}", header.joint_states, header.joint_actions, game.joint_states, game.joint_actions)).into());
+        return Err(Error::invalid(
+            params.display().to_string(),
+            format!(
+                "parameters for {} x {}, but the config's game has {} x {}",
+                header.joint_states, header.joint_actions, game.joint_states, game.joint_actions
+            ),
+        )
+        .into());
     }
-    let method = Method::parse(&header.method).ok_or_else(|| Error::invalid(params.display().to_string(), format!("unknown method '{}'", header.method)))?;
-    let s = eval_stats(cli, &cfg, &game, method, &theta, &history, header.transitions);
+    let method = Method::parse(&header.method).ok_or_else(|| {
+        Error::invalid(
+            params.display().to_string(),
+            format!("unknown method '{}'", header.method),
+        )
+    })?;
+    let s = eval_stats(
+        cli,
+        &cfg,
+        &game,
+        method,
+        &theta,
+        &history,
+        header.transitions,
+    );
     if cli.json {
-        println!("{}", serde_json::json!({"run": run, "method": method.name(), "stats": s}));
+        println!(
+            "{}",
+            serde_json::json!({"run": run, "method": method.name(), "stats": s})
+        );
     } else {
         println!(
             "{} on {}: discounted return {:.3} ± {:.3}, success {:.2}%, coordination {:.1}%, collisions/trial {:.2} ({} trials of {} steps)",

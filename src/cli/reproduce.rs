@@ -20,7 +20,11 @@ pub const CONFIGS: [(&str, &str); 6] = [
 ];
 
 /// The quick run's size: small enough for a few minutes on 2 cores.
-const QUICK: [&str; 3] = ["learn.transitions=40000", "eval.trials=100", "eval.horizon=100"];
+const QUICK: [&str; 3] = [
+    "learn.transitions=40000",
+    "eval.trials=100",
+    "eval.horizon=100",
+];
 
 pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<()> {
     for id in only {
@@ -39,15 +43,36 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
         let mut curves = Vec::new();
         let mut results = serde_json::Map::new();
         for method in Method::ALL {
-            let mut set: Vec<String> = if quick { QUICK.iter().map(|s| s.to_string()).collect() } else { Vec::new() };
+            let mut set: Vec<String> = if quick {
+                QUICK.iter().map(|s| s.to_string()).collect()
+            } else {
+                Vec::new()
+            };
             set.push(format!("learn.method=\"{}\"", method.name()));
             let cfg = Config::from_text(Some(text), &format!("configs/{id}.toml"), &set)?;
             let game = game_of(&cfg)?;
             let t0 = std::time::Instant::now();
             let run_dir = out.join("runs").join(format!("{id}-{}", method.name()));
-            let trained = train_run(&Cli { quiet: true, json: false, threads: None, cmd: super::Cmd::Scenarios }, &cfg, &run_dir)?;
+            let trained = train_run(
+                &Cli {
+                    quiet: true,
+                    json: false,
+                    threads: None,
+                    cmd: super::Cmd::Scenarios,
+                },
+                &cfg,
+                &run_dir,
+            )?;
             let train_s = t0.elapsed().as_secs_f64();
-            let stats = eval_stats(cli, &cfg, &game, method, &trained.theta, &trained.history, trained.transitions);
+            let stats = eval_stats(
+                cli,
+                &cfg,
+                &game,
+                method,
+                &trained.theta,
+                &trained.history,
+                trained.transitions,
+            );
             if !cli.quiet && !cli.json {
                 eprintln!(
                     "{:<9} {:<9} return {:>7.3} ± {:>6.3}  success {:>6.2}%  coordination {:>5.1}%  ({:.0}s learning, {:.0}s total)",
@@ -71,7 +96,10 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
     }
     let wall = started.elapsed().as_secs_f64();
     let doc = serde_json::json!({"quick": quick, "wall_s": wall, "threads": rayon::current_num_threads(), "scenarios": rows});
-    caql::checkpoint::write_atomic(&out.join("table1.json"), serde_json::to_string_pretty(&doc)?.as_bytes())?;
+    caql::checkpoint::write_atomic(
+        &out.join("table1.json"),
+        serde_json::to_string_pretty(&doc)?.as_bytes(),
+    )?;
     let md = table_md(&doc);
     caql::checkpoint::write_atomic(&out.join("table1.md"), md.as_bytes())?;
     if cli.json {
@@ -84,17 +112,55 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
 
 fn table_md(doc: &serde_json::Value) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "Mean discounted return ± std (success %). Paper's figures in the last two columns.");
-    let _ = writeln!(s, "{} run, wall time {:.0} s on {} threads.\n", if doc["quick"].as_bool() == Some(true) { "Quick" } else { "Full" }, doc["wall_s"].as_f64().unwrap_or(0.0), doc["threads"]);
-    let _ = writeln!(s, "| Env. | CAQL | No-Coord | Greedy | Central | QMDP | paper CAQL | paper No-Coord |");
+    let _ = writeln!(
+        s,
+        "Mean discounted return ± std (success %). Paper's figures in the last two columns."
+    );
+    let _ = writeln!(
+        s,
+        "{} run, wall time {:.0} s on {} threads.\n",
+        if doc["quick"].as_bool() == Some(true) {
+            "Quick"
+        } else {
+            "Full"
+        },
+        doc["wall_s"].as_f64().unwrap_or(0.0),
+        doc["threads"]
+    );
+    let _ = writeln!(
+        s,
+        "| Env. | CAQL | No-Coord | Greedy | Central | QMDP | paper CAQL | paper No-Coord |"
+    );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for r in doc["scenarios"].as_array().into_iter().flatten() {
         let cell = |m: &str| {
             let st = &r["results"][m]["stats"];
-            format!("{:.3} ± {:.3} ({:.2}%)", st["mean_return"].as_f64().unwrap_or(f64::NAN), st["std_return"].as_f64().unwrap_or(f64::NAN), 100.0 * st["success"].as_f64().unwrap_or(f64::NAN))
+            format!(
+                "{:.3} ± {:.3} ({:.2}%)",
+                st["mean_return"].as_f64().unwrap_or(f64::NAN),
+                st["std_return"].as_f64().unwrap_or(f64::NAN),
+                100.0 * st["success"].as_f64().unwrap_or(f64::NAN)
+            )
         };
-        let paper = |m: &str| format!("{:.3} ({:.2}%)", r["paper"][m]["return"].as_f64().unwrap(), r["paper"][m]["success"].as_f64().unwrap());
-        let _ = writeln!(s, "| {} | {} | {} | {} | {} | {} | {} | {} |", r["label"].as_str().unwrap(), cell("caql"), cell("no-coord"), cell("greedy"), cell("central"), cell("qmdp"), paper("caql"), paper("no-coord"));
+        let paper = |m: &str| {
+            format!(
+                "{:.3} ({:.2}%)",
+                r["paper"][m]["return"].as_f64().unwrap(),
+                r["paper"][m]["success"].as_f64().unwrap()
+            )
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            r["label"].as_str().unwrap(),
+            cell("caql"),
+            cell("no-coord"),
+            cell("greedy"),
+            cell("central"),
+            cell("qmdp"),
+            paper("caql"),
+            paper("no-coord")
+        );
     }
     s
 }
@@ -105,41 +171,85 @@ type Curves = [(Method, Vec<caql::learn::train::CurveRow>)];
 fn plot(out: &Path, label: &str, id: &str, curves: &Curves) -> Result<()> {
     let png = out.join(format!("fig3-{id}.png"));
     let svg = out.join(format!("fig3-{id}.svg"));
-    draw(BitMapBackend::new(&png, (800, 500)).into_drawing_area(), label, curves, false).map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
-    draw(SVGBackend::new(&svg, (800, 500)).into_drawing_area(), label, curves, true).map_err(|e| anyhow::anyhow!("{}: {e}", svg.display()))?;
+    draw(
+        BitMapBackend::new(&png, (800, 500)).into_drawing_area(),
+        label,
+        curves,
+        false,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
+    draw(
+        SVGBackend::new(&svg, (800, 500)).into_drawing_area(),
+        label,
+        curves,
+        true,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", svg.display()))?;
     Ok(())
 }
 
-fn draw<DB: DrawingBackend>(area: DrawingArea<DB, plotters::coord::Shift>, label: &str, curves: &Curves, text: bool) -> std::result::Result<(), Box<dyn std::error::Error + 'static>>
+fn draw<DB: DrawingBackend>(
+    area: DrawingArea<DB, plotters::coord::Shift>,
+    label: &str,
+    curves: &Curves,
+    text: bool,
+) -> std::result::Result<(), Box<dyn std::error::Error + 'static>>
 where
     DB::ErrorType: 'static,
 {
     area.fill(&WHITE)?;
-    let xmax = curves.iter().flat_map(|c| c.1.iter().map(|r| r.transitions)).max().unwrap_or(1).max(1) as f64;
-    let ys: Vec<f64> = curves.iter().flat_map(|c| c.1.iter().map(|r| r.total_reward)).collect();
-    let (ymin, ymax) = (ys.iter().copied().fold(0.0, f64::min), ys.iter().copied().fold(1.0, f64::max));
+    let xmax = curves
+        .iter()
+        .flat_map(|c| c.1.iter().map(|r| r.transitions))
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let ys: Vec<f64> = curves
+        .iter()
+        .flat_map(|c| c.1.iter().map(|r| r.total_reward))
+        .collect();
+    let (ymin, ymax) = (
+        ys.iter().copied().fold(0.0, f64::min),
+        ys.iter().copied().fold(1.0, f64::max),
+    );
     let mut b = ChartBuilder::on(&area);
     b.margin(20);
     if text {
-        b.caption(format!("{label}: total reward during learning"), ("sans-serif", 20)).x_label_area_size(40).y_label_area_size(70);
+        b.caption(
+            format!("{label}: total reward during learning"),
+            ("sans-serif", 20),
+        )
+        .x_label_area_size(40)
+        .y_label_area_size(70);
     }
     let mut chart = b.build_cartesian_2d(0.0..xmax, ymin..ymax * 1.05 + 1.0)?;
     let mut mesh = chart.configure_mesh();
     if text {
         mesh.x_desc("transitions").y_desc("total reward");
     } else {
-        mesh.disable_x_mesh().disable_y_mesh().x_labels(0).y_labels(0);
+        mesh.disable_x_mesh()
+            .disable_y_mesh()
+            .x_labels(0)
+            .y_labels(0);
     }
     mesh.draw()?;
     for (method, rows) in curves {
         let color = if *method == Method::Caql { BLUE } else { RED };
-        let s = chart.draw_series(LineSeries::new(rows.iter().map(|r| (r.transitions as f64, r.total_reward)), color.stroke_width(2)))?;
+        let s = chart.draw_series(LineSeries::new(
+            rows.iter().map(|r| (r.transitions as f64, r.total_reward)),
+            color.stroke_width(2),
+        ))?;
         if text {
-            s.label(method.name()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            s.label(method.name())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
         }
     }
     if text {
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
     }
     area.present()?;
     Ok(())

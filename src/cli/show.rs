@@ -8,12 +8,23 @@ const W: usize = 6;
 
 pub fn draw(map: &Map) -> String {
     let pos = map.layout();
-    let (minx, miny) = (pos.iter().map(|p| p.0).min().unwrap(), pos.iter().map(|p| p.1).min().unwrap());
-    let (maxx, maxy) = (pos.iter().map(|p| p.0).max().unwrap(), pos.iter().map(|p| p.1).max().unwrap());
+    let (minx, miny) = (
+        pos.iter().map(|p| p.0).min().unwrap(),
+        pos.iter().map(|p| p.1).min().unwrap(),
+    );
+    let (maxx, maxy) = (
+        pos.iter().map(|p| p.0).max().unwrap(),
+        pos.iter().map(|p| p.1).max().unwrap(),
+    );
     let cols = (maxx - minx + 1) as usize * W;
     let rows = (maxy - miny + 1) as usize * 2;
     let mut grid = vec![vec![' '; cols]; rows];
-    let at = |c: usize| (((pos[c].0 - minx) as usize) * W, ((pos[c].1 - miny) as usize) * 2);
+    let at = |c: usize| {
+        (
+            ((pos[c].0 - minx) as usize) * W,
+            ((pos[c].1 - miny) as usize) * 2,
+        )
+    };
     let mut long = Vec::new();
     for l in &map.links {
         let ((xa, ya), (xb, yb)) = (at(l.a), at(l.b));
@@ -24,7 +35,12 @@ pub fn draw(map: &Map) -> String {
         } else if xa == xb && ya.abs_diff(yb) == 2 {
             grid[ya.min(yb) + 1][xa + 2] = if door { ':' } else { '|' };
         } else {
-            long.push(format!("{}-{}{}", l.a, l.b, if door { " (door)" } else { "" }));
+            long.push(format!(
+                "{}-{}{}",
+                l.a,
+                l.b,
+                if door { " (door)" } else { "" }
+            ));
         }
     }
     for c in 0..map.cells {
@@ -42,17 +58,34 @@ pub fn draw(map: &Map) -> String {
             grid[y][x + k] = ch;
         }
     }
-    let mut out = format!("{} — {} cells, {} links\n\n", map.name, map.cells, map.links.len());
+    let mut out = format!(
+        "{} — {} cells, {} links\n\n",
+        map.name,
+        map.cells,
+        map.links.len()
+    );
     for row in grid {
         let line: String = row.into_iter().collect();
         let _ = writeln!(out, "{}", line.trim_end());
     }
     if !long.is_empty() {
-        let _ = writeln!(out, "\nlinks not drawn (cells not side by side): {}", long.join(", "));
+        let _ = writeln!(
+            out,
+            "\nlinks not drawn (cells not side by side): {}",
+            long.join(", ")
+        );
     }
     for (i, r) in map.robots.iter().enumerate() {
         let letter = (b'A' + i as u8) as char;
-        let _ = writeln!(out, "robot {letter}: start {} heading {}, goal {} (shortest path {} links)", r.start, caql::model::map::DIRS[r.heading], r.goal, map.shortest_path(r.start, r.goal).map_or(0, |p| p.len() - 1));
+        let _ = writeln!(
+            out,
+            "robot {letter}: start {} heading {}, goal {} (shortest path {} links)",
+            r.start,
+            caql::model::map::DIRS[r.heading],
+            r.goal,
+            map.shortest_path(r.start, r.goal)
+                .map_or(0, |p| p.len() - 1)
+        );
     }
     out
 }

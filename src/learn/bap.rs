@@ -48,7 +48,11 @@ pub fn check_k(k: usize, m: usize, agents: usize) -> Result<(), String> {
         return Err(format!("k and m must be at least 1 (k = {k}, m = {m})"));
     }
     if k * (agents + 2) > m {
-        return Err(format!("k = {k} is more than m/(N+2) = {m}/{} = {:.3}; BAP needs k <= m/(N+2)", agents + 2, m as f64 / (agents + 2) as f64));
+        return Err(format!(
+            "k = {k} is more than m/(N+2) = {m}/{} = {:.3}; BAP needs k <= m/(N+2)",
+            agents + 2,
+            m as f64 / (agents + 2) as f64
+        ));
     }
     Ok(())
 }
@@ -85,9 +89,16 @@ pub fn bap(d: &Decision, rng: &mut Stream) -> usize {
     }
     let sampled = sample(d.m, d.k, rng);
     let first = d.space.others(d.plays[sampled[0]].0, d.agent);
-    let same_others = sampled.iter().all(|&s| d.space.others(d.plays[s].0, d.agent) == first);
-    let fits_d = same_others && (0..d.space.size() as u32).any(|u| d.in_d[u as usize] && d.space.others(u, d.agent) == first);
-    let recent_in_d = sampled.iter().filter(|&&s| d.in_d[d.plays[s].0 as usize]).max_by_key(|&&s| d.plays[s].1);
+    let same_others = sampled
+        .iter()
+        .all(|&s| d.space.others(d.plays[s].0, d.agent) == first);
+    let fits_d = same_others
+        && (0..d.space.size() as u32)
+            .any(|u| d.in_d[u as usize] && d.space.others(u, d.agent) == first);
+    let recent_in_d = sampled
+        .iter()
+        .filter(|&&s| d.in_d[d.plays[s].0 as usize])
+        .max_by_key(|&&s| d.plays[s].1);
     match recent_in_d {
         Some(&s) if fits_d => d.space.part(d.plays[s].0, d.agent),
         _ => best_response(d, &sampled, rng),

@@ -35,7 +35,10 @@ fn boltzmann(s: &Shared, agent: usize, tau: f64, rng: &mut Stream) -> usize {
         qi[a] = qi[a].max(v as f64);
     }
     let top = qi.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let w: Vec<f64> = qi.iter().map(|&v| ((v - top) / tau.max(1e-12)).exp()).collect();
+    let w: Vec<f64> = qi
+        .iter()
+        .map(|&v| ((v - top) / tau.max(1e-12)).exp())
+        .collect();
     let total: f64 = w.iter().sum();
     let mut r = rng.uniform() * total;
     for (a, &x) in w.iter().enumerate() {
@@ -48,12 +51,22 @@ fn boltzmann(s: &Shared, agent: usize, tau: f64, rng: &mut Stream) -> usize {
 }
 
 fn uniform_among(mask: impl Iterator<Item = bool>, rng: &mut Stream) -> u32 {
-    let members: Vec<u32> = mask.enumerate().filter(|e| e.1).map(|e| e.0 as u32).collect();
+    let members: Vec<u32> = mask
+        .enumerate()
+        .filter(|e| e.1)
+        .map(|e| e.0 as u32)
+        .collect();
     members[rng.below(members.len())]
 }
 
 /// The joint action of one environment. `explore` is `(epsilon, tau)` or `None` (exploration off).
-pub fn joint_action(method: Method, s: &Shared, in_d: &[bool], explore: Option<(f64, f64)>, agents: &mut [Stream]) -> u32 {
+pub fn joint_action(
+    method: Method,
+    s: &Shared,
+    in_d: &[bool],
+    explore: Option<(f64, f64)>,
+    agents: &mut [Stream],
+) -> u32 {
     let space = s.space;
     let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     // Central and QMDP: one controller, coordination for free.
@@ -78,7 +91,17 @@ pub fn joint_action(method: Method, s: &Shared, in_d: &[bool], explore: Option<(
             }
         }
         let a = match method {
-            Method::Caql => bap::bap(&Decision { space, agent: i, plays: s.plays, m: s.m, k: s.k, in_d }, rng),
+            Method::Caql => bap::bap(
+                &Decision {
+                    space,
+                    agent: i,
+                    plays: s.plays,
+                    m: s.m,
+                    k: s.k,
+                    in_d,
+                },
+                rng,
+            ),
             Method::NoCoord => space.part(uniform_among(in_d.iter().copied(), rng), i),
             _ => space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), i),
         };

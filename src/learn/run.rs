@@ -45,7 +45,13 @@ impl Envs {
         Envs {
             states: vec![game.start_state(); e],
             env_rng: (0..e).map(|i| Stream::for_env(seed, first + i)).collect(),
-            agent_rng: (0..e).map(|i| (0..n).map(|a| Stream::for_agent(seed, first + i, a)).collect()).collect(),
+            agent_rng: (0..e)
+                .map(|i| {
+                    (0..n)
+                        .map(|a| Stream::for_agent(seed, first + i, a))
+                        .collect()
+                })
+                .collect(),
             space,
             q: vec![0.0; e * game.joint_actions],
             q_next: vec![0.0; e * game.joint_actions],
@@ -76,7 +82,18 @@ impl Envs {
     /// One step of every environment not in `done`. With `learn`, theta is updated and the
     /// plays enter the history. Returns the totals and each environment's reward.
     #[allow(clippy::too_many_arguments)]
-    pub fn step(&mut self, cfg: &Config, method: Method, theta: &mut [f32], history: &mut History, t: u64, learn: bool, delta: f64, done: &[bool], rewards: &mut [f64]) -> StepTotals {
+    pub fn step(
+        &mut self,
+        cfg: &Config,
+        method: Method,
+        theta: &mut [f32],
+        history: &mut History,
+        t: u64,
+        learn: bool,
+        delta: f64,
+        done: &[bool],
+        rewards: &mut [f64],
+    ) -> StepTotals {
         let na = self.game.joint_actions;
         let e_count = self.len();
         self.backend.q_values(theta, &mut self.q);
@@ -86,7 +103,19 @@ impl Envs {
         }
         let near: Vec<Vec<(u32, u64)>> = if use_history {
             let m = cfg.abap.m;
-            self.keys.par_iter().map(|k| history.nearest(k, m).into_iter().map(|n| { let p = history.play(n.slot); (p.action, p.time) }).collect()).collect()
+            self.keys
+                .par_iter()
+                .map(|k| {
+                    history
+                        .nearest(k, m)
+                        .into_iter()
+                        .map(|n| {
+                            let p = history.play(n.slot);
+                            (p.action, p.time)
+                        })
+                        .collect()
+                })
+                .collect()
         } else {
             vec![Vec::new(); e_count]
         };
@@ -99,7 +128,14 @@ impl Envs {
             }
             let q = &self.q[e * na..(e + 1) * na];
             policy::virtual_game(q, delta, &mut in_d);
-            let shared = Shared { space: self.space, q, delta, plays: &near[e], m: cfg.abap.m, k: cfg.abap.k };
+            let shared = Shared {
+                space: self.space,
+                q,
+                delta,
+                plays: &near[e],
+                m: cfg.abap.m,
+                k: cfg.abap.k,
+            };
             let u = policy::joint_action(method, &shared, &in_d, explore, &mut self.agent_rng[e]);
             self.actions[e] = u;
             totals.coordinated += in_d[u as usize] as u64;
@@ -114,7 +150,11 @@ impl Envs {
                 skip[e] = true;
                 continue;
             }
-            let (x, r, collided, goal) = self.game.step(self.states[e], self.actions[e] as usize, &mut self.env_rng[e]);
+            let (x, r, collided, goal) = self.game.step(
+                self.states[e],
+                self.actions[e] as usize,
+                &mut self.env_rng[e],
+            );
             self.states[e] = x;
             rewards[e] = r;
             totals.reward += r;
@@ -125,11 +165,15 @@ impl Envs {
             if !goal {
                 let t = self.game.decode(x);
                 for i in 0..n {
-                    self.obs[e * n + i] = self.game.observe_robot(t[i], &mut self.env_rng[e]) as u32;
+                    self.obs[e * n + i] =
+                        self.game.observe_robot(t[i], &mut self.env_rng[e]) as u32;
                 }
             }
         }
-        totals.fallbacks = self.backend.update(&self.actions, &self.obs, &skip).fallbacks as u64;
+        totals.fallbacks = self
+            .backend
+            .update(&self.actions, &self.obs, &skip)
+            .fallbacks as u64;
         if learn {
             self.backend.q_values(theta, &mut self.q_next);
             let alpha = cfg.alpha(t) as f32;
@@ -140,10 +184,19 @@ impl Envs {
                 if done[e] {
                     continue;
                 }
-                let boot = if self.last_goal[e] { 0.0 } else { self.q_next[e * na..(e + 1) * na].iter().copied().fold(f32::NEG_INFINITY, f32::max) };
+                let boot = if self.last_goal[e] {
+                    0.0
+                } else {
+                    self.q_next[e * na..(e + 1) * na]
+                        .iter()
+                        .copied()
+                        .fold(f32::NEG_INFINITY, f32::max)
+                };
                 target[e] = rewards[e] as f32 + gamma * boot;
                 coeff[e] = match cfg.learn.form {
-                    Form::SemiGradient => alpha * (target[e] - self.q[e * na + self.actions[e] as usize]),
+                    Form::SemiGradient => {
+                        alpha * (target[e] - self.q[e * na + self.actions[e] as usize])
+                    }
                     Form::SoftAggregation => alpha,
                 };
             }
@@ -151,10 +204,15 @@ impl Envs {
                 Form::SemiGradient => UpdateForm::SemiGradient,
                 Form::SoftAggregation => UpdateForm::SoftAggregation,
             };
-            self.backend.apply_update(theta, form, &self.actions, &coeff, &target);
+            self.backend
+                .apply_update(theta, form, &self.actions, &coeff, &target);
             if use_history {
                 for e in 0..e_count {
-                    history.push(Play { key: self.keys[e], action: self.actions[e], time: t });
+                    history.push(Play {
+                        key: self.keys[e],
+                        action: self.actions[e],
+                        time: t,
+                    });
                 }
             }
         }

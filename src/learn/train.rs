@@ -44,7 +44,12 @@ pub fn train(cfg: &Config, game: &Arc<TeamGame>, progress: &mut dyn FnMut(u64, u
     let mut history = History::new(cfg.abap.history, cfg.abap.metric);
     let mut curve = Vec::new();
     if method == Method::Qmdp {
-        return Trained { theta: qmdp(game), history, curve, transitions: 0 };
+        return Trained {
+            theta: qmdp(game),
+            history,
+            curve,
+            transitions: 0,
+        };
     }
     let e = cfg.learn.envs;
     let mut envs = Envs::new(game.clone(), cpu_backend(game, e), cfg.learn.seed, 0);
@@ -58,7 +63,17 @@ pub fn train(cfg: &Config, game: &Arc<TeamGame>, progress: &mut dyn FnMut(u64, u
     let mut clock_t = 0u64;
     while t < total {
         let delta = cfg.delta(t);
-        let s = envs.step(cfg, method, &mut theta, &mut history, t, true, delta, &done, &mut rewards);
+        let s = envs.step(
+            cfg,
+            method,
+            &mut theta,
+            &mut history,
+            t,
+            true,
+            delta,
+            &done,
+            &mut rewards,
+        );
         t += e as u64;
         reward += s.reward;
         goals += s.goals;
@@ -87,7 +102,12 @@ pub fn train(cfg: &Config, game: &Arc<TeamGame>, progress: &mut dyn FnMut(u64, u
         }
         progress(t.min(total), total);
     }
-    Trained { theta, history, curve, transitions: t }
+    Trained {
+        theta,
+        history,
+        curve,
+        transitions: t,
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -103,12 +123,25 @@ pub struct EvalStats {
 /// The paper's protocol: exploration off, `trials` independent trials of `horizon` steps from
 /// the start configuration and the initial belief; a trial ends at the goal. The history is
 /// read, not extended, so trials are independent.
-pub fn evaluate(cfg: &Config, game: &Arc<TeamGame>, method: Method, theta: &[f32], history: &History, learnt_t: u64, progress: &mut dyn FnMut(u64, u64)) -> EvalStats {
+pub fn evaluate(
+    cfg: &Config,
+    game: &Arc<TeamGame>,
+    method: Method,
+    theta: &[f32],
+    history: &History,
+    learnt_t: u64,
+    progress: &mut dyn FnMut(u64, u64),
+) -> EvalStats {
     let ev = &cfg.eval;
-    let delta = if method == Method::Qmdp { 0.0 } else { cfg.delta(learnt_t) };
+    let delta = if method == Method::Qmdp {
+        0.0
+    } else {
+        cfg.delta(learnt_t)
+    };
     let mut theta = theta.to_vec();
     let mut hist = history.clone();
-    let (mut returns, mut successes, mut coord, mut steps, mut collisions) = (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
+    let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
+        (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
     let mut first = 0;
     while first < ev.trials {
         let b = ev.batch.min(ev.trials - first);
@@ -118,7 +151,17 @@ pub fn evaluate(cfg: &Config, game: &Arc<TeamGame>, method: Method, theta: &[f32
         let mut rewards = vec![0.0; b];
         let mut disc = 1.0;
         for _ in 0..ev.horizon {
-            let s = envs.step(cfg, method, &mut theta, &mut hist, learnt_t, false, delta, &done, &mut rewards);
+            let s = envs.step(
+                cfg,
+                method,
+                &mut theta,
+                &mut hist,
+                learnt_t,
+                false,
+                delta,
+                &done,
+                &mut rewards,
+            );
             coord += s.coordinated;
             collisions += s.collisions;
             steps += done.iter().filter(|d| !**d).count() as u64;
@@ -143,7 +186,14 @@ pub fn evaluate(cfg: &Config, game: &Arc<TeamGame>, method: Method, theta: &[f32
     let n = returns.len() as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let var = returns.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / (n - 1.0).max(1.0);
-    EvalStats { trials: returns.len(), mean_return: mean, std_return: var.sqrt(), success: successes as f64 / n, coordination: coord as f64 / steps.max(1) as f64, collisions_per_trial: collisions as f64 / n }
+    EvalStats {
+        trials: returns.len(),
+        mean_return: mean,
+        std_return: var.sqrt(),
+        success: successes as f64 / n,
+        coordination: coord as f64 / steps.max(1) as f64,
+        collisions_per_trial: collisions as f64 / n,
+    }
 }
 
 /// QMDP's table: value iteration on the fully observable team game, as a theta-shaped
@@ -166,13 +216,29 @@ pub fn qmdp(game: &TeamGame) -> Vec<f32> {
                     COLLISION_REWARD + gamma * v[x]
                 } else {
                     let mut s = 0.0;
-                    game.for_each_successor(x, u, |y, p| s += p * if goal[y] { GOAL_REWARD } else { gamma * v[y] });
+                    game.for_each_successor(x, u, |y, p| {
+                        s += p * if goal[y] { GOAL_REWARD } else { gamma * v[y] }
+                    });
                     s
                 };
             }
         });
-        let next: Vec<f64> = q.par_chunks(na).enumerate().map(|(x, row)| if valid[x] { row.iter().copied().fold(f64::NEG_INFINITY, f64::max) } else { 0.0 }).collect();
-        let change = next.iter().zip(&v).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let next: Vec<f64> = q
+            .par_chunks(na)
+            .enumerate()
+            .map(|(x, row)| {
+                if valid[x] {
+                    row.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let change = next
+            .iter()
+            .zip(&v)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         v = next;
         if change < 1e-6 {
             break;

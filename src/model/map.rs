@@ -72,15 +72,27 @@ const MAX_CELLS: usize = 1 << 20;
 impl Map {
     /// Builds a map from its parts and checks it (links in range, one link per side,
     /// robots' starts and goals distinct and reachable).
-    pub fn new(name: String, cells: usize, links: Vec<Link>, robots: Vec<Robot>, declare: Option<usize>, at: Vec<Option<(i32, i32)>>) -> std::result::Result<Map, String> {
+    pub fn new(
+        name: String,
+        cells: usize,
+        links: Vec<Link>,
+        robots: Vec<Robot>,
+        declare: Option<usize>,
+        at: Vec<Option<(i32, i32)>>,
+    ) -> std::result::Result<Map, String> {
         if cells == 0 || cells > MAX_CELLS {
-            return Err(format!("cells must be between 1 and {MAX_CELLS}, not {cells}"));
+            return Err(format!(
+                "cells must be between 1 and {MAX_CELLS}, not {cells}"
+            ));
         }
         let mut exits = vec![[None; 4]; cells];
         for l in &links {
             for (c, d) in [(l.a, l.da), (l.b, l.db)] {
                 if c >= cells {
-                    return Err(format!("link names cell {c}, but the map has cells 0..{}", cells - 1));
+                    return Err(format!(
+                        "link names cell {c}, but the map has cells 0..{}",
+                        cells - 1
+                    ));
                 }
                 if exits[c][d].is_some() {
                     return Err(format!("cell {c} side {} has two links", DIRS[d]));
@@ -96,10 +108,21 @@ impl Map {
             exits[l.a][l.da] = Some((l.b, l.kind));
             exits[l.b][l.db] = Some((l.a, l.kind));
         }
-        let map = Map { name, cells, links, robots, declare, at, exits };
+        let map = Map {
+            name,
+            cells,
+            links,
+            robots,
+            declare,
+            at,
+            exits,
+        };
         if let Some(g) = map.declare {
             if g >= cells {
-                return Err(format!("declare cell {g} is outside the map (cells 0..{})", cells - 1));
+                return Err(format!(
+                    "declare cell {g} is outside the map (cells 0..{})",
+                    cells - 1
+                ));
             }
         }
         map.check_robots()?;
@@ -110,22 +133,37 @@ impl Map {
         for (i, r) in self.robots.iter().enumerate() {
             for (what, c) in [("start", r.start), ("goal", r.goal)] {
                 if c >= self.cells {
-                    return Err(format!("robot {i} {what} cell {c} is outside the map (cells 0..{})", self.cells - 1));
+                    return Err(format!(
+                        "robot {i} {what} cell {c} is outside the map (cells 0..{})",
+                        self.cells - 1
+                    ));
                 }
             }
             if r.start == r.goal {
-                return Err(format!("robot {i} start and goal are the same cell {}", r.start));
+                return Err(format!(
+                    "robot {i} start and goal are the same cell {}",
+                    r.start
+                ));
             }
             for (j, q) in self.robots.iter().enumerate().take(i) {
                 if q.start == r.start {
-                    return Err(format!("robots {j} and {i} start in the same cell {}", r.start));
+                    return Err(format!(
+                        "robot {i} starts in the same cell {} as robot {j}",
+                        r.start
+                    ));
                 }
                 if q.goal == r.goal {
-                    return Err(format!("robots {j} and {i} have the same goal cell {}", r.goal));
+                    return Err(format!(
+                        "robot {i} has the same goal cell {} as robot {j}",
+                        r.goal
+                    ));
                 }
             }
             if self.distances_from(r.start)[r.goal].is_none() {
-                return Err(format!("robot {i} cannot reach its goal cell {} from its start cell {}", r.goal, r.start));
+                return Err(format!(
+                    "robot {i} cannot reach its goal cell {} from its start cell {}",
+                    r.goal, r.start
+                ));
             }
         }
         Ok(())
@@ -177,7 +215,10 @@ impl Map {
         let mut path = vec![a];
         let mut x = a;
         while x != b {
-            x = self.neighbours(x).into_iter().find(|&n| dist[n].is_some_and(|d| d + 1 == dist[x].unwrap()))?;
+            x = self
+                .neighbours(x)
+                .into_iter()
+                .find(|&n| dist[n].is_some_and(|d| d + 1 == dist[x].unwrap()))?;
             path.push(x);
         }
         Some(path)
@@ -189,7 +230,14 @@ impl Map {
     }
 
     pub fn parse(text: &str, file: &Path) -> Result<Map> {
-        let err = |line: usize, col: usize, msg: String| Error::Parse { span: Span { file: PathBuf::from(file), line, col }, msg };
+        let err = |line: usize, col: usize, msg: String| Error::Parse {
+            span: Span {
+                file: PathBuf::from(file),
+                line,
+                col,
+            },
+            msg,
+        };
         let mut name = None;
         let mut cells = None;
         let mut links = Vec::new();
@@ -201,26 +249,56 @@ impl Map {
             let ln = ln + 1;
             last_line = ln;
             let body = raw.split('#').next().unwrap_or("");
-            let words: Vec<(usize, &str)> = body.split_whitespace().map(|w| (w.as_ptr() as usize - raw.as_ptr() as usize + 1, w)).collect();
-            let Some(&(col0, key)) = words.first() else { continue };
+            let words: Vec<(usize, &str)> = body
+                .split_whitespace()
+                .map(|w| (w.as_ptr() as usize - raw.as_ptr() as usize + 1, w))
+                .collect();
+            let Some(&(col0, key)) = words.first() else {
+                continue;
+            };
             let arg = |i: usize, what: &str| -> Result<(usize, &str)> {
-                words.get(i).copied().ok_or_else(|| err(ln, raw.len() + 1, format!("'{key}' needs {what}")))
+                words
+                    .get(i)
+                    .copied()
+                    .ok_or_else(|| err(ln, raw.len() + 1, format!("'{key}' needs {what}")))
             };
             let num = |i: usize, what: &str| -> Result<usize> {
                 let (c, w) = arg(i, what)?;
-                w.parse::<usize>().map_err(|_| err(ln, c, format!("expected {what} (a whole number), found '{w}'")))
+                w.parse::<usize>().map_err(|_| {
+                    err(
+                        ln,
+                        c,
+                        format!("expected {what} (a whole number), found '{w}'"),
+                    )
+                })
             };
             let int = |i: usize, what: &str| -> Result<i32> {
                 let (c, w) = arg(i, what)?;
-                w.parse::<i32>().map_err(|_| err(ln, c, format!("expected {what} (a whole number), found '{w}'")))
+                w.parse::<i32>().map_err(|_| {
+                    err(
+                        ln,
+                        c,
+                        format!("expected {what} (a whole number), found '{w}'"),
+                    )
+                })
             };
             let dir = |i: usize| -> Result<usize> {
                 let (c, w) = arg(i, "a heading N, E, S or W")?;
-                dir_of(w).ok_or_else(|| err(ln, c, format!("expected a heading N, E, S or W, found '{w}'")))
+                dir_of(w).ok_or_else(|| {
+                    err(
+                        ln,
+                        c,
+                        format!("expected a heading N, E, S or W, found '{w}'"),
+                    )
+                })
             };
             let word = |i: usize, expect: &str| -> Result<()> {
                 let (c, w) = arg(i, &format!("'{expect}'"))?;
-                if w == expect { Ok(()) } else { Err(err(ln, c, format!("expected '{expect}', found '{w}'"))) }
+                if w == expect {
+                    Ok(())
+                } else {
+                    Err(err(ln, c, format!("expected '{expect}', found '{w}'")))
+                }
             };
             let expected_len = match key {
                 "map" => 2,
@@ -228,7 +306,15 @@ impl Map {
                 "link" => 6,
                 "robot" => 6,
                 "at" => 4,
-                _ => return Err(err(ln, col0, format!("unknown keyword '{key}' (expected map, cells, link, robot, declare or at)"))),
+                _ => {
+                    return Err(err(
+                        ln,
+                        col0,
+                        format!(
+                            "unknown keyword '{key}' (expected map, cells, link, robot, declare or at)"
+                        ),
+                    ));
+                }
             };
             if key == "map" {
                 if words.len() < 2 {
@@ -238,7 +324,14 @@ impl Map {
                 continue;
             }
             if words.len() > expected_len {
-                return Err(err(ln, words[expected_len].0, format!("unexpected '{}' after a complete '{key}' line", words[expected_len].1)));
+                return Err(err(
+                    ln,
+                    words[expected_len].0,
+                    format!(
+                        "unexpected '{}' after a complete '{key}' line",
+                        words[expected_len].1
+                    ),
+                ));
             }
             match key {
                 "cells" => {
@@ -247,7 +340,11 @@ impl Map {
                     }
                     let n = num(1, "the number of cells")?;
                     if n == 0 || n > MAX_CELLS {
-                        return Err(err(ln, words[1].0, format!("cells must be between 1 and {MAX_CELLS}, not {n}")));
+                        return Err(err(
+                            ln,
+                            words[1].0,
+                            format!("cells must be between 1 and {MAX_CELLS}, not {n}"),
+                        ));
                     }
                     cells = Some((n, ln));
                 }
@@ -257,30 +354,61 @@ impl Map {
                     let kind = match kw {
                         "open" => Side::Open,
                         "door" => Side::Door,
-                        _ => return Err(err(ln, kc, format!("expected a link type open or door, found '{kw}'"))),
+                        _ => {
+                            return Err(err(
+                                ln,
+                                kc,
+                                format!("expected a link type open or door, found '{kw}'"),
+                            ));
+                        }
                     };
-                    links.push((Link { a: num(1, "a cell")?, da: dir(2)?, b: num(3, "a cell")?, db: dir(4)?, kind }, ln));
+                    links.push((
+                        Link {
+                            a: num(1, "a cell")?,
+                            da: dir(2)?,
+                            b: num(3, "a cell")?,
+                            db: dir(4)?,
+                            kind,
+                        },
+                        ln,
+                    ));
                 }
                 "robot" => {
                     word(1, "start")?;
                     let start = num(2, "a start cell")?;
                     let heading = dir(3)?;
                     word(4, "goal")?;
-                    robots.push((Robot { start, heading, goal: num(5, "a goal cell")? }, ln));
+                    robots.push((
+                        Robot {
+                            start,
+                            heading,
+                            goal: num(5, "a goal cell")?,
+                        },
+                        ln,
+                    ));
                 }
                 _ => at_lines.push((num(1, "a cell")?, int(2, "a column")?, int(3, "a row")?, ln)),
             }
         }
-        let (cells, cells_line) = cells.ok_or_else(|| err(last_line, 1, "missing 'cells' line".into()))?;
+        let (cells, cells_line) =
+            cells.ok_or_else(|| err(last_line, 1, "missing 'cells' line".into()))?;
         // Check each line's references so that errors name the line, then build.
         let mut seen = vec![[None::<usize>; 4]; cells];
         for (l, ln) in &links {
             for (c, d) in [(l.a, l.da), (l.b, l.db)] {
                 if c >= cells {
-                    return Err(err(*ln, 1, format!("cell {c} is outside the map (cells 0..{})", cells - 1)));
+                    return Err(err(
+                        *ln,
+                        1,
+                        format!("cell {c} is outside the map (cells 0..{})", cells - 1),
+                    ));
                 }
                 if let Some(prev) = seen[c][d] {
-                    return Err(err(*ln, 1, format!("cell {c} side {} already has a link (line {prev})", DIRS[d])));
+                    return Err(err(
+                        *ln,
+                        1,
+                        format!("cell {c} side {} already has a link (line {prev})", DIRS[d]),
+                    ));
                 }
                 seen[c][d] = Some(*ln);
             }
@@ -291,21 +419,39 @@ impl Map {
         let mut at = vec![None; cells];
         for &(c, x, y, ln) in &at_lines {
             if c >= cells {
-                return Err(err(ln, 1, format!("cell {c} is outside the map (cells 0..{})", cells - 1)));
+                return Err(err(
+                    ln,
+                    1,
+                    format!("cell {c} is outside the map (cells 0..{})", cells - 1),
+                ));
             }
             at[c] = Some((x, y));
         }
         if robots.is_empty() {
-            return Err(err(last_line, 1, "the map names no robot ('robot start <cell> <heading> goal <cell>')".into()));
+            return Err(err(
+                last_line,
+                1,
+                "the map names no robot ('robot start <cell> <heading> goal <cell>')".into(),
+            ));
         }
         let robot_lines: Vec<usize> = robots.iter().map(|r| r.1).collect();
-        let name = name.unwrap_or_else(|| file.file_stem().map_or("map".into(), |s| s.to_string_lossy().into_owned()));
+        let name = name.unwrap_or_else(|| {
+            file.file_stem()
+                .map_or("map".into(), |s| s.to_string_lossy().into_owned())
+        });
         let declare_line = declare.map_or(cells_line, |d| d.1);
-        Map::new(name, cells, links.into_iter().map(|l| l.0).collect(), robots.into_iter().map(|r| r.0).collect(), declare.map(|d| d.0), at).map_err(|msg| {
+        Map::new(
+            name,
+            cells,
+            links.into_iter().map(|l| l.0).collect(),
+            robots.into_iter().map(|r| r.0).collect(),
+            declare.map(|d| d.0),
+            at,
+        )
+        .map_err(|msg| {
             // Name the robot's line when the problem is a robot's.
             let line = msg
                 .strip_prefix("robot ")
-                .or_else(|| msg.strip_prefix("robots "))
                 .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
                 .and_then(|i| i.parse::<usize>().ok())
                 .and_then(|i| robot_lines.get(i).copied())
@@ -320,14 +466,24 @@ impl Map {
         for line in header.lines() {
             let _ = writeln!(s, "# {line}");
         }
-        let _ = writeln!(s, "map {}", self.name);
+        if !self.name.is_empty() {
+            let _ = writeln!(s, "map {}", self.name);
+        }
         let _ = writeln!(s, "cells {}", self.cells);
         for l in &self.links {
             let kind = if l.kind == Side::Door { "door" } else { "open" };
-            let _ = writeln!(s, "link {} {} {} {} {kind}", l.a, DIRS[l.da], l.b, DIRS[l.db]);
+            let _ = writeln!(
+                s,
+                "link {} {} {} {} {kind}",
+                l.a, DIRS[l.da], l.b, DIRS[l.db]
+            );
         }
         for r in &self.robots {
-            let _ = writeln!(s, "robot start {} {} goal {}", r.start, DIRS[r.heading], r.goal);
+            let _ = writeln!(
+                s,
+                "robot start {} {} goal {}",
+                r.start, DIRS[r.heading], r.goal
+            );
         }
         if let Some(g) = self.declare {
             let _ = writeln!(s, "declare {g}");
@@ -344,7 +500,8 @@ impl Map {
     /// (east is one column right, south one row down), moved to the nearest free spot on clashes.
     pub fn layout(&self) -> Vec<(i32, i32)> {
         let mut pos: Vec<Option<(i32, i32)>> = self.at.clone();
-        let mut used: std::collections::HashSet<(i32, i32)> = pos.iter().flatten().copied().collect();
+        let mut used: std::collections::HashSet<(i32, i32)> =
+            pos.iter().flatten().copied().collect();
         let step = [(0, -1), (1, 0), (0, 1), (-1, 0)];
         let mut next_origin = 0;
         for root in 0..self.cells {

@@ -70,13 +70,19 @@ pub fn moves(map: &Map, s: usize, action: usize) -> Moves {
 /// The onboard reading symbol of the true sides of state `s`: `9 f(d+1) + 3 f(d) + f(d-1)`.
 pub fn true_symbol(map: &Map, s: usize) -> [Side; 3] {
     let (c, d) = (s / 4, s % 4);
-    [map.side(c, (d + 1) % 4), map.side(c, d), map.side(c, (d + 3) % 4)]
+    [
+        map.side(c, (d + 1) % 4),
+        map.side(c, d),
+        map.side(c, (d + 3) % 4),
+    ]
 }
 
 /// P(onboard symbol | true sides).
 pub fn onboard_likelihood(truth: [Side; 3], symbol: usize) -> f64 {
     let read = [symbol / 9, (symbol / 3) % 3, symbol % 3];
-    (0..3).map(|k| CONFUSION[truth[k] as usize][read[k]]).product()
+    (0..3)
+        .map(|k| CONFUSION[truth[k] as usize][read[k]])
+        .product()
 }
 
 /// The single-robot model exactly as the building files lay it out.
@@ -93,13 +99,21 @@ pub fn file_model(map: &Map) -> Pomdp {
             if s >= 4 * n {
                 row[s] = 1.0;
             } else if a == 3 {
-                if map.declare == Some(s / 4) { row[sink] = 1.0 } else { row[s] = 1.0 }
+                if map.declare == Some(s / 4) {
+                    row[sink] = 1.0
+                } else {
+                    row[s] = 1.0
+                }
             } else {
                 for (to, p) in moves(map, s, a).iter() {
                     row[to] += p;
                 }
             }
-            let truth = if s >= 4 * n { [Side::Wall; 3] } else { true_symbol(map, s) };
+            let truth = if s >= 4 * n {
+                [Side::Wall; 3]
+            } else {
+                true_symbol(map, s)
+            };
             for sym in 0..ONBOARD_SYMBOLS {
                 o[(a * s_count + s) * no + sym] = onboard_likelihood(truth, sym);
             }
@@ -120,9 +134,17 @@ pub fn file_model(map: &Map) -> Pomdp {
 
 /// The largest absolute differences (T, O) between two models of the same shape.
 pub fn max_difference(a: &Pomdp, b: &Pomdp) -> Option<(f64, f64)> {
-    if a.states() != b.states() || a.actions() != b.actions() || a.observations() != b.observations() {
+    if a.states() != b.states()
+        || a.actions() != b.actions()
+        || a.observations() != b.observations()
+    {
         return None;
     }
-    let diff = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+    let diff = |x: &[f64], y: &[f64]| {
+        x.iter()
+            .zip(y)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f64::max)
+    };
     Some((diff(&a.t, &b.t), diff(&a.o, &b.o)))
 }

@@ -114,14 +114,22 @@ fn tokenize(text: &str) -> Vec<Token<'_>> {
             if c.is_ascii_whitespace() {
                 i += 1;
             } else if c == b':' {
-                out.push(Token { tok: Tok::Colon, line: ln + 1, col: i + 1 });
+                out.push(Token {
+                    tok: Tok::Colon,
+                    line: ln + 1,
+                    col: i + 1,
+                });
                 i += 1;
             } else {
                 let start = i;
                 while i < bytes.len() && !bytes[i].is_ascii_whitespace() && bytes[i] != b':' {
                     i += 1;
                 }
-                out.push(Token { tok: Tok::Word(&line[start..i]), line: ln + 1, col: start + 1 });
+                out.push(Token {
+                    tok: Tok::Word(&line[start..i]),
+                    line: ln + 1,
+                    col: start + 1,
+                });
             }
         }
     }
@@ -136,7 +144,17 @@ fn as_number(w: &str) -> Option<f64> {
     w.parse::<f64>().ok().filter(|v| v.is_finite())
 }
 
-const KEYWORDS: [&str; 9] = ["discount", "values", "states", "actions", "observations", "start", "T", "O", "R"];
+const KEYWORDS: [&str; 9] = [
+    "discount",
+    "values",
+    "states",
+    "actions",
+    "observations",
+    "start",
+    "T",
+    "O",
+    "R",
+];
 
 /// A reference to a state, action or observation: an index or `*`.
 type Pick = Option<usize>;
@@ -186,7 +204,14 @@ impl<'a> Parser<'a> {
     }
 
     fn err_at(&self, line: usize, col: usize, msg: impl Into<String>) -> Error {
-        Error::Parse { span: Span { file: self.file.clone(), line, col }, msg: msg.into() }
+        Error::Parse {
+            span: Span {
+                file: self.file.clone(),
+                line,
+                col,
+            },
+            msg: msg.into(),
+        }
     }
 
     /// An error at the current token (or at the end of the file).
@@ -202,7 +227,9 @@ impl<'a> Parser<'a> {
     }
 
     fn here(&self) -> (usize, usize) {
-        self.toks.get(self.pos).map_or((self.end_line, 1), |t| (t.line, t.col))
+        self.toks
+            .get(self.pos)
+            .map_or((self.end_line, 1), |t| (t.line, t.col))
     }
 
     fn word(&mut self, what: &str) -> Result<&'a str> {
@@ -251,7 +278,12 @@ impl<'a> Parser<'a> {
             let (line, col) = self.here();
             let key = match tok {
                 Tok::Word(w) if KEYWORDS.contains(w) => *w,
-                Tok::Word(w) => return Err(self.err(format!("unexpected '{w}': expected one of {}", KEYWORDS.join(", ")))),
+                Tok::Word(w) => {
+                    return Err(self.err(format!(
+                        "unexpected '{w}': expected one of {}",
+                        KEYWORDS.join(", ")
+                    )));
+                }
                 Tok::Colon => return Err(self.err("unexpected ':'")),
             };
             self.pos += 1;
@@ -260,7 +292,11 @@ impl<'a> Parser<'a> {
                     self.colon()?;
                     let d = self.number("the discount")?;
                     if !(0.0..=1.0).contains(&d) {
-                        return Err(self.err_at(line, col, format!("discount {d} is outside [0, 1]")));
+                        return Err(self.err_at(
+                            line,
+                            col,
+                            format!("discount {d} is outside [0, 1]"),
+                        ));
                     }
                     self.discount = Some(d);
                 }
@@ -269,7 +305,13 @@ impl<'a> Parser<'a> {
                     self.values = match self.word("'reward' or 'cost'")? {
                         "reward" => Values::Reward,
                         "cost" => Values::Cost,
-                        w => return Err(self.err_at(line, col, format!("values must be 'reward' or 'cost', not '{w}'"))),
+                        w => {
+                            return Err(self.err_at(
+                                line,
+                                col,
+                                format!("values must be 'reward' or 'cost', not '{w}'"),
+                            ));
+                        }
                     };
                 }
                 "states" | "actions" | "observations" => {
@@ -312,14 +354,23 @@ impl<'a> Parser<'a> {
             let (line, col) = self.here();
             let v = self.number("a count")?;
             if v.fract() != 0.0 || v < 1.0 || v > 1e7 {
-                return Err(self.err_at(line, col, format!("the number of {key} must be a whole number from 1, not {v}")));
+                return Err(self.err_at(
+                    line,
+                    col,
+                    format!("the number of {key} must be a whole number from 1, not {v}"),
+                ));
             }
             return Ok((0..v as usize).map(|i| i.to_string()).collect());
         }
         let mut names: Vec<String> = Vec::new();
         while let Some(Tok::Word(w)) = self.peek() {
             // A keyword followed by ':' starts the next line.
-            if KEYWORDS.contains(w) && matches!(self.toks.get(self.pos + 1).map(|t| &t.tok), Some(Tok::Colon)) {
+            if KEYWORDS.contains(w)
+                && matches!(
+                    self.toks.get(self.pos + 1).map(|t| &t.tok),
+                    Some(Tok::Colon)
+                )
+            {
                 break;
             }
             if names.iter().any(|n| n == w) {
@@ -355,7 +406,13 @@ impl<'a> Parser<'a> {
 
     fn need_tables(&self, line: usize, col: usize, what: &str) -> Result<()> {
         if self.t.is_empty() {
-            return Err(self.err_at(line, col, format!("'{what}' entry before 'states', 'actions' and 'observations' are all declared")));
+            return Err(self.err_at(
+                line,
+                col,
+                format!(
+                    "'{what}' entry before 'states', 'actions' and 'observations' are all declared"
+                ),
+            ));
         }
         Ok(())
     }
@@ -375,14 +432,24 @@ impl<'a> Parser<'a> {
         let (line, col) = self.here();
         let w = self.word(kind)?;
         if w == "*" {
-            return if wild { Ok(None) } else { Err(self.err_at(line, col, format!("'*' is not allowed for the {kind} here"))) };
+            return if wild {
+                Ok(None)
+            } else {
+                Err(self.err_at(line, col, format!("'*' is not allowed for the {kind} here")))
+            };
         }
         let names = match kind {
             "state" | "start state" | "end state" => self.states.as_ref(),
             "action" => self.actions.as_ref(),
             _ => self.obs.as_ref(),
         };
-        let names = names.ok_or_else(|| self.err_at(line, col, format!("{kind} used before its list is declared")))?;
+        let names = names.ok_or_else(|| {
+            self.err_at(
+                line,
+                col,
+                format!("{kind} used before its list is declared"),
+            )
+        })?;
         if let Some(i) = names.iter().position(|n| n == w) {
             return Ok(Some(i));
         }
@@ -390,13 +457,19 @@ impl<'a> Parser<'a> {
             if i < names.len() {
                 return Ok(Some(i));
             }
-            return Err(self.err_at(line, col, format!("{kind} {i} is out of range (there are {})", names.len())));
+            return Err(self.err_at(
+                line,
+                col,
+                format!("{kind} {i} is out of range (there are {})", names.len()),
+            ));
         }
         Err(self.err_at(line, col, format!("unknown {kind} '{w}'")))
     }
 
     fn numbers(&mut self, n: usize, what: &str) -> Result<Vec<f64>> {
-        (0..n).map(|i| self.number(&format!("{what} entry {} of {n}", i + 1))).collect()
+        (0..n)
+            .map(|i| self.number(&format!("{what} entry {} of {n}", i + 1)))
+            .collect()
     }
 
     fn start_entry(&mut self, line: usize, col: usize) -> Result<()> {
@@ -413,7 +486,12 @@ impl<'a> Parser<'a> {
                 let mut listed = vec![false; s];
                 let mut any = false;
                 while let Some(Tok::Word(w)) = self.peek() {
-                    if KEYWORDS.contains(w) && matches!(self.toks.get(self.pos + 1).map(|t| &t.tok), Some(Tok::Colon)) {
+                    if KEYWORDS.contains(w)
+                        && matches!(
+                            self.toks.get(self.pos + 1).map(|t| &t.tok),
+                            Some(Tok::Colon)
+                        )
+                    {
                         break;
                     }
                     let i = self.pick("state", false)?.expect("no wildcard");
@@ -440,7 +518,9 @@ impl<'a> Parser<'a> {
                     }
                     _ if self.next_is_number() => {
                         let mut count = 0;
-                        while self.toks.get(self.pos + count).is_some_and(|t| matches!(t.tok, Tok::Word(w) if as_number(w).is_some())) {
+                        while self.toks.get(self.pos + count).is_some_and(
+                            |t| matches!(t.tok, Tok::Word(w) if as_number(w).is_some()),
+                        ) {
                             count += 1;
                         }
                         if count == s {
@@ -449,7 +529,9 @@ impl<'a> Parser<'a> {
                             let i = self.pick("state", false)?.expect("no wildcard");
                             b[i] = 1.0;
                         } else {
-                            return Err(self.err(format!("start vector has {count} entries, expected {s}")));
+                            return Err(
+                                self.err(format!("start vector has {count} entries, expected {s}"))
+                            );
                         }
                     }
                     _ => {
@@ -460,7 +542,14 @@ impl<'a> Parser<'a> {
             }
         }
         if b.iter().any(|&p| p < 0.0) || (b.iter().sum::<f64>() - 1.0).abs() > ROW_TOLERANCE {
-            return Err(self.err_at(line, col, format!("start distribution sums to {}, not 1", b.iter().sum::<f64>())));
+            return Err(self.err_at(
+                line,
+                col,
+                format!(
+                    "start distribution sums to {}, not 1",
+                    b.iter().sum::<f64>()
+                ),
+            ));
         }
         self.start = Some(b);
         Ok(())
@@ -510,13 +599,16 @@ impl<'a> Parser<'a> {
                 }
                 Some(Tok::Word("identity")) => {
                     self.pos += 1;
-                    (0..n * n).map(|k| if k / n == k % n { 1.0 } else { 0.0 }).collect()
+                    (0..n * n)
+                        .map(|k| if k / n == k % n { 1.0 } else { 0.0 })
+                        .collect()
                 }
                 _ => self.prob_list(n * n, "transition matrix")?,
             };
             for a in Self::expand(a, na) {
                 for s in 0..n {
-                    self.t[(a * n + s) * n..(a * n + s + 1) * n].copy_from_slice(&m[s * n..(s + 1) * n]);
+                    self.t[(a * n + s) * n..(a * n + s + 1) * n]
+                        .copy_from_slice(&m[s * n..(s + 1) * n]);
                     self.mark_t(a, s, at);
                 }
             }
@@ -567,7 +659,11 @@ impl<'a> Parser<'a> {
                 let (line, col) = self.here();
                 let p = self.number(&format!("{what} entry {} of {n}", i + 1))?;
                 if !(0.0..=1.0 + ROW_TOLERANCE).contains(&p) {
-                    return Err(self.err_at(line, col, format!("probability {p} is outside [0, 1]")));
+                    return Err(self.err_at(
+                        line,
+                        col,
+                        format!("probability {p} is outside [0, 1]"),
+                    ));
                 }
                 Ok(p)
             })
@@ -591,7 +687,8 @@ impl<'a> Parser<'a> {
             };
             for a in Self::expand(a, na) {
                 for s2 in 0..n {
-                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no].copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
+                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no]
+                        .copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
                     self.mark_o(a, s2, at);
                 }
             }
@@ -642,7 +739,13 @@ impl<'a> Parser<'a> {
             let m = self.numbers(n * no, "reward matrix")?;
             for s2 in 0..n {
                 for o in 0..no {
-                    self.rewards.push(RewardRule { action, start, end: Some(s2), obs: Some(o), value: m[s2 * no + o] });
+                    self.rewards.push(RewardRule {
+                        action,
+                        start,
+                        end: Some(s2),
+                        obs: Some(o),
+                        value: m[s2 * no + o],
+                    });
                 }
             }
             return Ok(());
@@ -652,14 +755,26 @@ impl<'a> Parser<'a> {
         if !matches!(self.peek(), Some(Tok::Colon)) {
             let row = self.numbers(no, "reward row")?;
             for (o, &value) in row.iter().enumerate() {
-                self.rewards.push(RewardRule { action, start, end, obs: Some(o), value });
+                self.rewards.push(RewardRule {
+                    action,
+                    start,
+                    end,
+                    obs: Some(o),
+                    value,
+                });
             }
             return Ok(());
         }
         self.colon()?;
         let obs = self.pick("observation", true)?;
         let value = self.number("a reward")?;
-        self.rewards.push(RewardRule { action, start, end, obs, value });
+        self.rewards.push(RewardRule {
+            action,
+            start,
+            end,
+            obs,
+            value,
+        });
         Ok(())
     }
 
@@ -674,20 +789,45 @@ impl<'a> Parser<'a> {
                 let k = a * n + s;
                 let sum: f64 = self.t[k * n..(k + 1) * n].iter().sum();
                 if (sum - 1.0).abs() > ROW_TOLERANCE {
-                    let (line, col) = if self.t_touched[k] { self.t_where[k] } else { (self.end_line, 1) };
-                    return Err(self.err_at(line, col, format!("T row (action {}, state {}) sums to {sum}, not 1", actions[a], states[s])));
+                    let (line, col) = if self.t_touched[k] {
+                        self.t_where[k]
+                    } else {
+                        (self.end_line, 1)
+                    };
+                    return Err(self.err_at(
+                        line,
+                        col,
+                        format!(
+                            "T row (action {}, state {}) sums to {sum}, not 1",
+                            actions[a], states[s]
+                        ),
+                    ));
                 }
                 let sum: f64 = self.o[k * no..(k + 1) * no].iter().sum();
                 if (sum - 1.0).abs() > ROW_TOLERANCE {
-                    let (line, col) = if self.o_touched[k] { self.o_where[k] } else { (self.end_line, 1) };
-                    return Err(self.err_at(line, col, format!("O row (action {}, end state {}) sums to {sum}, not 1", actions[a], states[s])));
+                    let (line, col) = if self.o_touched[k] {
+                        self.o_where[k]
+                    } else {
+                        (self.end_line, 1)
+                    };
+                    return Err(self.err_at(
+                        line,
+                        col,
+                        format!(
+                            "O row (action {}, end state {}) sums to {sum}, not 1",
+                            actions[a], states[s]
+                        ),
+                    ));
                 }
             }
         }
         Ok(Pomdp {
             discount: self.discount.unwrap_or(1.0),
             values: self.values,
-            start: self.start.clone().unwrap_or_else(|| vec![1.0 / n as f64; n]),
+            start: self
+                .start
+                .clone()
+                .unwrap_or_else(|| vec![1.0 / n as f64; n]),
             state_names: states,
             action_names: actions,
             obs_names: obs,

@@ -61,16 +61,34 @@ pub fn belief_bytes(joint_states: usize) -> u128 {
 impl TeamGame {
     /// Builds the game, refusing (before allocating anything sized by the joint space) one whose
     /// parameter table or belief would pass `memory_limit` bytes.
-    pub fn new(map: Map, robots: usize, sensing: Sensing, gamma: f64, memory_limit: u128) -> Result<TeamGame> {
+    pub fn new(
+        map: Map,
+        robots: usize,
+        sensing: Sensing,
+        gamma: f64,
+        memory_limit: u128,
+    ) -> Result<TeamGame> {
         let origin = format!("map '{}'", map.name);
         if robots == 0 || robots > MAX_ROBOTS {
-            return Err(Error::invalid(origin, format!("robots must be 1..={MAX_ROBOTS}, not {robots}")));
+            return Err(Error::invalid(
+                origin,
+                format!("robots must be 1..={MAX_ROBOTS}, not {robots}"),
+            ));
         }
         if robots > map.robots.len() {
-            return Err(Error::invalid(origin, format!("{robots} robots asked for, but the map defines {} ('robot' lines)", map.robots.len())));
+            return Err(Error::invalid(
+                origin,
+                format!(
+                    "{robots} robots asked for, but the map defines {} ('robot' lines)",
+                    map.robots.len()
+                ),
+            ));
         }
         if !(0.0..1.0).contains(&gamma) {
-            return Err(Error::invalid("gamma", format!("gamma must be in [0, 1), not {gamma}")));
+            return Err(Error::invalid(
+                "gamma",
+                format!("gamma must be in [0, 1), not {gamma}"),
+            ));
         }
         if let Sensing::Camera { p_cell, p_dir } = sensing {
             for (k, v) in [("p_cell", p_cell), ("p_dir", p_dir)] {
@@ -82,12 +100,22 @@ impl TeamGame {
         let s1 = 4 * map.cells;
         let joint_states = (s1 as u128).pow(robots as u32);
         let joint_actions = 4usize.pow(robots as u32);
-        let need = joint_states * joint_actions as u128 * 4 + belief_bytes(joint_states.min(usize::MAX as u128) as usize);
+        let need = joint_states * joint_actions as u128 * 4
+            + belief_bytes(joint_states.min(usize::MAX as u128) as usize);
         if need > memory_limit {
-            return Err(Error::TooLarge { what: format!("{robots} robots on map '{}' ({joint_states} joint states x {joint_actions} joint actions)", map.name), need, limit: memory_limit });
+            return Err(Error::TooLarge {
+                what: format!(
+                    "{robots} robots on map '{}' ({joint_states} joint states x {joint_actions} joint actions)",
+                    map.name
+                ),
+                need,
+                limit: memory_limit,
+            });
         }
         let joint_states = joint_states as usize;
-        let moves: Vec<Moves> = (0..s1 * 4).map(|k| navigation::moves(&map, k / 4, k % 4)).collect();
+        let moves: Vec<Moves> = (0..s1 * 4)
+            .map(|k| navigation::moves(&map, k / 4, k % 4))
+            .collect();
         let support = moves
             .iter()
             .map(|m| {
@@ -98,14 +126,29 @@ impl TeamGame {
                 c
             })
             .collect();
-        let neighbours = (0..map.cells).map(|c| map.neighbours(c).into_iter().map(|n| n as u32).collect()).collect();
+        let neighbours = (0..map.cells)
+            .map(|c| map.neighbours(c).into_iter().map(|n| n as u32).collect())
+            .collect();
         let mut start = [0; MAX_ROBOTS];
         let mut goal_cells = [0; MAX_ROBOTS];
         for i in 0..robots {
             start[i] = 4 * map.robots[i].start + map.robots[i].heading;
             goal_cells[i] = map.robots[i].goal;
         }
-        Ok(TeamGame { map, robots, s1, joint_states, joint_actions, sensing, gamma, moves, support, neighbours, start, goal_cells })
+        Ok(TeamGame {
+            map,
+            robots,
+            s1,
+            joint_states,
+            joint_actions,
+            sensing,
+            gamma,
+            moves,
+            support,
+            neighbours,
+            start,
+            goal_cells,
+        })
     }
 
     pub fn decode(&self, mut x: usize) -> Tuple {
@@ -163,7 +206,9 @@ impl TeamGame {
             f(x, 1.0);
             return;
         }
-        let ms: Vec<&Moves> = (0..self.robots).map(|i| self.robot_moves(t[i], self.action_of(u, i))).collect();
+        let ms: Vec<&Moves> = (0..self.robots)
+            .map(|i| self.robot_moves(t[i], self.action_of(u, i)))
+            .collect();
         let mut idx = [0usize; MAX_ROBOTS];
         loop {
             let (mut y, mut p, mut place) = (0, 1.0, 1);
@@ -209,7 +254,12 @@ impl TeamGame {
             }
         }
         let goal = self.is_goal(&next);
-        (self.encode(&next), if goal { GOAL_REWARD } else { 0.0 }, false, goal)
+        (
+            self.encode(&next),
+            if goal { GOAL_REWARD } else { 0.0 },
+            false,
+            goal,
+        )
     }
 
     /// Number of symbols one robot's reading takes.
@@ -226,8 +276,18 @@ impl TeamGame {
             Sensing::Camera { p_cell, p_dir } => {
                 let (c, d) = (s / 4, s % 4);
                 let nb = &self.neighbours[c];
-                let oc = if rng.uniform() < p_cell || nb.is_empty() { c } else { nb[rng.below(nb.len())] as usize };
-                let od = if rng.uniform() < p_dir { d } else if rng.uniform() < 0.5 { (d + 3) % 4 } else { (d + 1) % 4 };
+                let oc = if rng.uniform() < p_cell || nb.is_empty() {
+                    c
+                } else {
+                    nb[rng.below(nb.len())] as usize
+                };
+                let od = if rng.uniform() < p_dir {
+                    d
+                } else if rng.uniform() < 0.5 {
+                    (d + 3) % 4
+                } else {
+                    (d + 1) % 4
+                };
                 4 * oc + od
             }
             Sensing::Onboard => {
@@ -236,7 +296,13 @@ impl TeamGame {
                 for (k, place) in [9, 3, 1].into_iter().enumerate() {
                     let row = &navigation::CONFUSION[truth[k] as usize];
                     let r = rng.uniform();
-                    let read = if r < row[0] { 0 } else if r < row[0] + row[1] { 1 } else { 2 };
+                    let read = if r < row[0] {
+                        0
+                    } else if r < row[0] + row[1] {
+                        1
+                    } else {
+                        2
+                    };
                     sym += place * read;
                 }
                 sym
@@ -257,10 +323,18 @@ impl TeamGame {
                 } else {
                     0.0
                 };
-                let pd = if zd == d { p_dir } else if zd == (d + 1) % 4 || zd == (d + 3) % 4 { (1.0 - p_dir) / 2.0 } else { 0.0 };
+                let pd = if zd == d {
+                    p_dir
+                } else if zd == (d + 1) % 4 || zd == (d + 3) % 4 {
+                    (1.0 - p_dir) / 2.0
+                } else {
+                    0.0
+                };
                 pc * pd
             }
-            Sensing::Onboard => navigation::onboard_likelihood(navigation::true_symbol(&self.map, s), z),
+            Sensing::Onboard => {
+                navigation::onboard_likelihood(navigation::true_symbol(&self.map, s), z)
+            }
         }
     }
 
@@ -271,7 +345,11 @@ impl TeamGame {
                 let zc = z / 4;
                 let mut cells = vec![zc];
                 cells.extend(self.neighbours[zc].iter().map(|&n| n as usize));
-                let mut v: Vec<usize> = cells.iter().flat_map(|&c| (0..4).map(move |d| 4 * c + d)).filter(|&s| self.robot_likelihood(s, z) > 0.0).collect();
+                let mut v: Vec<usize> = cells
+                    .iter()
+                    .flat_map(|&c| (0..4).map(move |d| 4 * c + d))
+                    .filter(|&s| self.robot_likelihood(s, z) > 0.0)
+                    .collect();
                 v.sort_unstable();
                 v
             }
@@ -281,7 +359,9 @@ impl TeamGame {
 
     /// P(joint observation | joint state).
     pub fn likelihood(&self, t: &Tuple, z: &[u32]) -> f64 {
-        (0..self.robots).map(|i| self.robot_likelihood(t[i], z[i] as usize)).product()
+        (0..self.robots)
+            .map(|i| self.robot_likelihood(t[i], z[i] as usize))
+            .product()
     }
 
     /// The initial belief's unnormalised weight of `t`: 1 on valid tuples with every robot outside its goal cell.
@@ -291,10 +371,14 @@ impl TeamGame {
 
     /// Number of joint states with initial weight.
     pub fn initial_support(&self) -> usize {
-        (0..self.joint_states).filter(|&x| self.initial_weight(&self.decode(x))).count()
+        (0..self.joint_states)
+            .filter(|&x| self.initial_weight(&self.decode(x)))
+            .count()
     }
 
     pub fn valid_joint_states(&self) -> usize {
-        (0..self.robots).map(|i| 4 * (self.map.cells - i.min(self.map.cells))).product()
+        (0..self.robots)
+            .map(|i| 4 * (self.map.cells - i.min(self.map.cells)))
+            .product()
     }
 }
