@@ -485,8 +485,6 @@ mod belief {
         assert!(nb.iter().zip(&pred).all(|(a, p)| (a - p).abs() < 1e-12));
         let mut cpu = CpuBackend::new(g.clone(), 1);
         cpu.update(&[15], &[z[0] as u32, z[1] as u32], &[false]);
-        let rep = cpu.update(&[15], &[z[0] as u32, z[1] as u32], &[false]);
-        let _ = rep;
         assert!(cpu.belief(0).iter().all(|e| e.1.is_finite()));
     }
 

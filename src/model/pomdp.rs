@@ -172,12 +172,10 @@ struct Parser<'a> {
     start: Option<Vec<f64>>,
     t: Vec<f64>,
     o: Vec<f64>,
-    t_touched: Vec<bool>,
-    o_touched: Vec<bool>,
     rewards: Vec<RewardRule>,
     /// Position of the first `T`/`O` entry of each row, for row-sum errors.
-    t_where: Vec<(usize, usize)>,
-    o_where: Vec<(usize, usize)>,
+    t_where: Vec<Option<(usize, usize)>>,
+    o_where: Vec<Option<(usize, usize)>>,
 }
 
 impl<'a> Parser<'a> {
@@ -195,8 +193,6 @@ impl<'a> Parser<'a> {
             start: None,
             t: Vec::new(),
             o: Vec::new(),
-            t_touched: Vec::new(),
-            o_touched: Vec::new(),
             rewards: Vec::new(),
             t_where: Vec::new(),
             o_where: Vec::new(),
@@ -397,10 +393,8 @@ impl<'a> Parser<'a> {
         let (s, a, o) = (s as usize, a as usize, o as usize);
         self.t = vec![0.0; a * s * s];
         self.o = vec![0.0; a * s * o];
-        self.t_touched = vec![false; a * s];
-        self.o_touched = vec![false; a * s];
-        self.t_where = vec![(0, 0); a * s];
-        self.o_where = vec![(0, 0); a * s];
+        self.t_where = vec![None; a * s];
+        self.o_where = vec![None; a * s];
         Ok(())
     }
 
@@ -564,17 +558,11 @@ impl<'a> Parser<'a> {
 
     fn mark_t(&mut self, a: usize, s: usize, at: (usize, usize)) {
         let k = a * self.n_states() + s;
-        if !self.t_touched[k] {
-            self.t_touched[k] = true;
-            self.t_where[k] = at;
-        }
+        self.t_where[k].get_or_insert(at);
     }
     fn mark_o(&mut self, a: usize, s2: usize, at: (usize, usize)) {
         let k = a * self.n_states() + s2;
-        if !self.o_touched[k] {
-            self.o_touched[k] = true;
-            self.o_where[k] = at;
-        }
+        self.o_where[k].get_or_insert(at);
     }
 
     fn prob(&mut self, what: &str) -> Result<f64> {
@@ -784,42 +772,31 @@ impl<'a> Parser<'a> {
         let actions = self.actions.clone().ok_or_else(|| eof("actions"))?;
         let obs = self.obs.clone().ok_or_else(|| eof("observations"))?;
         let (n, na, no) = (states.len(), actions.len(), obs.len());
-        for a in 0..na {
-            for s in 0..n {
-                let k = a * n + s;
-                let sum: f64 = self.t[k * n..(k + 1) * n].iter().sum();
-                if (sum - 1.0).abs() > ROW_TOLERANCE {
-                    let (line, col) = if self.t_touched[k] {
-                        self.t_where[k]
-                    } else {
-                        (self.end_line, 1)
-                    };
-                    return Err(self.err_at(
-                        line,
-                        col,
-                        format!(
-                            "T row (action {}, state {}) sums to {sum}, not 1",
-                            actions[a], states[s]
-                        ),
-                    ));
-                }
-                let sum: f64 = self.o[k * no..(k + 1) * no].iter().sum();
-                if (sum - 1.0).abs() > ROW_TOLERANCE {
-                    let (line, col) = if self.o_touched[k] {
-                        self.o_where[k]
-                    } else {
-                        (self.end_line, 1)
-                    };
-                    return Err(self.err_at(
-                        line,
-                        col,
-                        format!(
-                            "O row (action {}, end state {}) sums to {sum}, not 1",
-                            actions[a], states[s]
-                        ),
-                    ));
-                }
+        let check = |table: &[f64],
+                     width: usize,
+                     k: usize,
+                     at: Option<(usize, usize)>,
+                     what: &str|
+         -> Result<()> {
+            let sum: f64 = table[k * width..(k + 1) * width].iter().sum();
+            if (sum - 1.0).abs() > ROW_TOLERANCE {
+                let (line, col) = at.unwrap_or((self.end_line, 1));
+                return Err(self.err_at(
+                    line,
+                    col,
+                    format!(
+                        "{what} row (action {}, {} {}) sums to {sum}, not 1",
+                        actions[k / n],
+                        if what == "T" { "state" } else { "end state" },
+                        states[k % n]
+                    ),
+                ));
             }
+            Ok(())
+        };
+        for k in 0..na * n {
+            check(&self.t, n, k, self.t_where[k], "T")?;
+            check(&self.o, no, k, self.o_where[k], "O")?;
         }
         Ok(Pomdp {
             discount: self.discount.unwrap_or(1.0),
