@@ -5,15 +5,16 @@
 //! distances are L2 (default) or L1 between keys as sparse vectors. The history has a fixed
 //! capacity and evicts the oldest play first.
 //!
-//! The index groups plays by their key's mode (its largest entry `h(y)`). For any play in the
-//! group of `y`, the distance to a query `b` is at least the single term `|b(y) - h(y)|^q`,
-//! which is computed bit-for-bit as in the full distance, so pruning on it is exact. Groups
-//! whose mode is outside the query's key are visited in increasing order of their smallest
-//! `h(y)`; inside a group, plays are visited outward from `b(y)`. Search stops when the bound
-//! passes the m-th best distance found (strictly, so equal distances are still compared on
-//! recency). The answers equal a full scan's, ties going to the most recent play.
+//! The index is exact and rests on `d(q, p) = |q| + |p| - 2 s(q, p)`, where `|.|` is the sum of
+//! a key's terms against zero and `s` sums, over the joint states both keys hold, `q(x) p(x)`
+//! (L2) or `min(q(x), p(x))` (L1). An inverted list per joint state gives `s` for every play
+//! that shares a state with the query; every other play is at `|q| + |p|`, and those are
+//! visited in increasing `|p|` from an ordered set, so only the few smallest are touched. The
+//! m-th smallest of these values plus a margin far above rounding error bounds the answer;
+//! every play within it is then measured with the full distance, so the answer equals a full
+//! scan's bit for bit, ties going to the most recent play.
 
-use std::collections::{BTreeSet, BinaryHeap, HashMap};
+use std::collections::{BTreeSet, HashMap};
 
 pub const KEY_LEN: usize = 16;
 
@@ -102,6 +103,16 @@ impl Metric {
         }
     }
 
+    /// What a state both keys hold takes off `|a| + |b|` (twice this), so that
+    /// `distance = |a| + |b| - 2 sum shared`.
+    #[inline]
+    fn shared(self, a: f32, b: f32) -> f64 {
+        match self {
+            Metric::L2 => a as f64 * b as f64,
+            Metric::L1 => (a as f64).min(b as f64),
+        }
+    }
+
     /// Distance between two keys (for L2, the squared distance: the order is the same).
     pub fn distance(self, a: &BeliefKey, b: &BeliefKey) -> f64 {
         let (mut i, mut j, mut s) = (0, 0, 0.0);
@@ -156,62 +167,18 @@ impl Ord for Near {
     }
 }
 
+/// Far above the rounding error of either way of computing a distance (keys are at most
+/// `KEY_LEN` entries of size at most one), far below any distance that matters.
+const MARGIN: f64 = 1e-9;
+
+/// Per-thread work space of `nearest_in`, reused across queries.
 #[derive(Debug, Default, Clone)]
-struct Group {
-    /// (mode probability bits, !seq, slot), increasing: positive f32 order as their bits, and
-    /// plays with equal mode probability come newest first.
-    plays: BTreeSet<(u32, u64, u32)>,
-}
-
-/// One query's state: the m best so far.
-struct Search<'a> {
-    h: &'a History,
-    q: &'a BeliefKey,
-    m: usize,
-    best: &'a mut BinaryHeap<Near>,
-}
-
-impl Search<'_> {
-    fn worst(&self) -> f64 {
-        if self.best.len() < self.m {
-            f64::INFINITY
-        } else {
-            self.best.peek().unwrap().dist
-        }
-    }
-
-    /// Offers the plays of one run (equal mode probability `bits`, lower bound `bound`),
-    /// newest first. Returns false when the bound already passes the m-th best, so that no
-    /// run further out in this direction can enter.
-    fn run(&mut self, g: &Group, bits: u32, bound: f64) -> bool {
-        if bound > self.worst() {
-            return false;
-        }
-        for &(_, inv_seq, slot) in g.plays.range((bits, 0, 0)..(bits.saturating_add(1), 0, 0)) {
-            let seq = !inv_seq;
-            if self.best.len() == self.m {
-                let w = *self.best.peek().unwrap();
-                // Older than the m-th best with a bound no better than it: so is the rest of the run.
-                if bound == w.dist && seq < w.seq {
-                    break;
-                }
-            }
-            let p = &self.h.plays[slot as usize];
-            let n = Near {
-                dist: self.h.metric.distance(self.q, &p.key),
-                time: p.time,
-                seq,
-                slot,
-            };
-            if self.best.len() < self.m {
-                self.best.push(n);
-            } else if n < *self.best.peek().unwrap() {
-                self.best.pop();
-                self.best.push(n);
-            }
-        }
-        true
-    }
+pub struct Scratch {
+    shared: Vec<f64>,
+    touched: Vec<bool>,
+    list: Vec<u32>,
+    cand: Vec<(f64, u32)>,
+    values: Vec<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -223,9 +190,14 @@ pub struct History {
     pushed: u64,
     /// Slot of the oldest play once full.
     next: usize,
-    groups: HashMap<u32, Group>,
-    /// (smallest mode probability bits in the group, mode).
-    by_min: BTreeSet<(u32, u32)>,
+    /// Each play's `|p|`.
+    norms: Vec<f64>,
+    /// Joint state -> (slot, probability) of the plays whose key holds it.
+    postings: HashMap<u32, Vec<(u32, f32)>>,
+    /// Per slot and key entry: where that entry sits in its state's posting list.
+    pos: Vec<[u32; KEY_LEN]>,
+    /// (|p| bits, !seq, slot): plays by norm, newest first among equal norms.
+    by_norm: BTreeSet<(u64, u64, u32)>,
 }
 
 impl History {
@@ -237,8 +209,10 @@ impl History {
             seqs: Vec::new(),
             pushed: 0,
             next: 0,
-            groups: HashMap::new(),
-            by_min: BTreeSet::new(),
+            norms: Vec::new(),
+            postings: HashMap::new(),
+            pos: Vec::new(),
+            by_norm: BTreeSet::new(),
         }
     }
 
@@ -268,32 +242,38 @@ impl History {
         b.iter().chain(a.iter())
     }
 
-    fn group_min(&self, mode: u32) -> Option<u32> {
-        self.groups
-            .get(&mode)
-            .and_then(|g| g.plays.first().map(|e| e.0))
+    fn norm(&self, k: &BeliefKey) -> f64 {
+        k.entries().map(|(_, p)| self.metric.term(p, 0.0)).sum()
     }
 
-    fn index(&mut self, slot: u32, add: bool) {
-        let (mode, hm) = self.plays[slot as usize].key.mode();
-        let inv_seq = !self.seqs[slot as usize];
-        let before = self.group_min(mode);
-        let g = self.groups.entry(mode).or_default();
-        if add {
-            g.plays.insert((hm.to_bits(), inv_seq, slot));
-        } else {
-            g.plays.remove(&(hm.to_bits(), inv_seq, slot));
-            if g.plays.is_empty() {
-                self.groups.remove(&mode);
-            }
+    fn index(&mut self, slot: u32) {
+        let s = slot as usize;
+        let key = self.plays[s].key;
+        self.norms[s] = self.norm(&key);
+        self.by_norm
+            .insert((self.norms[s].to_bits(), !self.seqs[s], slot));
+        for (j, (x, p)) in key.entries().enumerate() {
+            let list = self.postings.entry(x).or_default();
+            self.pos[s][j] = list.len() as u32;
+            list.push((slot, p));
         }
-        let after = self.group_min(mode);
-        if before != after {
-            if let Some(b) = before {
-                self.by_min.remove(&(b, mode));
-            }
-            if let Some(a) = after {
-                self.by_min.insert((a, mode));
+    }
+
+    fn unindex(&mut self, slot: u32) {
+        let s = slot as usize;
+        let key = self.plays[s].key;
+        self.by_norm
+            .remove(&(self.norms[s].to_bits(), !self.seqs[s], slot));
+        for (j, (x, _)) in key.entries().enumerate() {
+            let list = self.postings.get_mut(&x).expect("indexed state");
+            let at = self.pos[s][j] as usize;
+            list.swap_remove(at);
+            if let Some(&(moved, _)) = list.get(at) {
+                let mk = &self.plays[moved as usize].key;
+                let jm = mk.idx[..mk.len as usize]
+                    .binary_search(&x)
+                    .expect("posting matches its key");
+                self.pos[moved as usize][jm] = at as u32;
             }
         }
     }
@@ -304,81 +284,90 @@ impl History {
         if self.plays.len() < self.capacity {
             self.plays.push(play);
             self.seqs.push(self.pushed);
-            self.index(self.plays.len() as u32 - 1, true);
+            self.norms.push(0.0);
+            self.pos.push([0; KEY_LEN]);
+            self.index(self.plays.len() as u32 - 1);
         } else {
             let slot = self.next as u32;
-            self.index(slot, false);
+            self.unindex(slot);
             self.plays[self.next] = play;
             self.seqs[self.next] = self.pushed;
-            self.index(slot, true);
+            self.index(slot);
             self.next = (self.next + 1) % self.capacity;
         }
     }
 
     /// The `m` plays nearest `q`, nearest first (ties: most recent first), by the index.
     pub fn nearest(&self, q: &BeliefKey, m: usize) -> Vec<Near> {
-        let mut best: BinaryHeap<Near> = BinaryHeap::with_capacity(m + 1);
-        if m == 0 {
+        self.nearest_in(q, m, &mut Scratch::default())
+    }
+
+    /// `nearest` with a caller's work space (one per thread).
+    pub fn nearest_in(&self, q: &BeliefKey, m: usize, w: &mut Scratch) -> Vec<Near> {
+        let n = self.plays.len();
+        if m == 0 || n == 0 {
             return Vec::new();
         }
-        let mut search = Search {
-            h: self,
-            q,
-            m,
-            best: &mut best,
-        };
-        // Groups whose mode is in the query's key: walk outward from b(y), one run of equal h(y) at a time.
-        for (y, by) in q.entries() {
-            let Some(g) = self.groups.get(&y) else {
+        if w.shared.len() < n {
+            w.shared.resize(n, 0.0);
+            w.touched.resize(n, false);
+        }
+        let qn = self.norm(q);
+        w.list.clear();
+        for (x, qx) in q.entries() {
+            let Some(list) = self.postings.get(&x) else {
                 continue;
             };
-            let pivot = by.to_bits();
-            let mut up = g.plays.range((pivot, 0, 0)..).next().map(|e| e.0);
-            let mut down = g.plays.range(..(pivot, 0, 0)).next_back().map(|e| e.0);
-            loop {
-                let bu = up.map(|b| self.metric.term(by, f32::from_bits(b)));
-                let bd = down.map(|b| self.metric.term(by, f32::from_bits(b)));
-                let take_up = match (bu, bd) {
-                    (None, None) => break,
-                    (Some(u), Some(d)) => u <= d,
-                    (Some(_), None) => true,
-                    (None, Some(_)) => false,
-                };
-                if take_up {
-                    let b = up.unwrap();
-                    if !search.run(g, b, bu.unwrap()) {
-                        up = None;
-                    } else {
-                        up = g.plays.range((b + 1, 0, 0)..).next().map(|e| e.0);
-                    }
-                } else {
-                    let b = down.unwrap();
-                    if !search.run(g, b, bd.unwrap()) {
-                        down = None;
-                    } else {
-                        down = g.plays.range(..(b, 0, 0)).next_back().map(|e| e.0);
-                    }
+            for &(slot, px) in list {
+                let s = slot as usize;
+                if !w.touched[s] {
+                    w.touched[s] = true;
+                    w.list.push(slot);
                 }
+                w.shared[s] += self.metric.shared(qx, px);
             }
         }
-        // The other groups: b(y) = 0, so the bound is h(y)'s own term, smallest first.
-        for &(min_bits, y) in &self.by_min {
-            if self.metric.term(0.0, f32::from_bits(min_bits)) > search.worst() {
-                break;
-            }
-            if q.idx[..q.len as usize].binary_search(&y).is_ok() {
-                continue;
-            }
-            let g = &self.groups[&y];
-            let mut next = Some(min_bits);
-            while let Some(b) = next {
-                if !search.run(g, b, self.metric.term(0.0, f32::from_bits(b))) {
-                    break;
-                }
-                next = g.plays.range((b + 1, 0, 0)..).next().map(|e| e.0);
-            }
+        w.cand.clear();
+        for &slot in &w.list {
+            let s = slot as usize;
+            w.cand.push((qn + self.norms[s] - 2.0 * w.shared[s], slot));
         }
-        best.into_sorted_vec()
+        // Plays sharing no state with q, nearest first: the m first of them bound the answer.
+        let mut apart = self
+            .by_norm
+            .iter()
+            .filter(|e| !w.touched[e.2 as usize])
+            .map(|e| (qn + self.norms[e.2 as usize], e.2));
+        w.cand.extend(apart.by_ref().take(m));
+        w.values.clear();
+        w.values.extend(w.cand.iter().map(|c| c.0));
+        let bound = if w.values.len() >= m {
+            *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
+        } else {
+            f64::INFINITY
+        } + MARGIN;
+        w.cand.extend(apart.take_while(|c| c.0 <= bound));
+        let mut out: Vec<Near> = w
+            .cand
+            .iter()
+            .filter(|c| c.0 <= bound)
+            .map(|&(_, slot)| {
+                let s = slot as usize;
+                Near {
+                    dist: self.metric.distance(q, &self.plays[s].key),
+                    time: self.plays[s].time,
+                    seq: self.seqs[s],
+                    slot,
+                }
+            })
+            .collect();
+        for &slot in &w.list {
+            w.shared[slot as usize] = 0.0;
+            w.touched[slot as usize] = false;
+        }
+        out.sort_unstable();
+        out.truncate(m);
+        out
     }
 
     /// The same answer by scanning every play (the index's reference).

@@ -5,7 +5,7 @@ use super::bap::JointSpace;
 use super::policy::{self, Shared};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, Form, Method};
-use crate::history::{BeliefKey, History, Play};
+use crate::history::{BeliefKey, History, Play, Scratch};
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
@@ -105,9 +105,9 @@ impl Envs {
             let m = cfg.abap.m;
             self.keys
                 .par_iter()
-                .map(|k| {
+                .map_init(Scratch::default, |w, k| {
                     history
-                        .nearest(k, m)
+                        .nearest_in(k, m, w)
                         .into_iter()
                         .map(|n| {
                             let p = history.play(n.slot);
