@@ -1,10 +1,14 @@
-//! The backend trait: everything the learner asks of the E parallel beliefs.
+//! The backend trait: everything the learner asks of the E parallel beliefs and of theta.
 //!
-//! A backend owns the beliefs of E environments and answers in batches: filter them, evaluate
-//! `Q(b, .) = theta^T b`, give each belief's ABAP key, and add one step's summed parameter
-//! update to theta. Beliefs never leave the backend; what crosses is O(E * (joint actions +
-//! key)) per step, plus theta. The CPU backend (`belief::sparse`) is the reference
-//! implementation; every other backend must agree with it within a stated tolerance.
+//! A backend owns the beliefs of E environments and the parameter table theta, and answers in
+//! the step's two phases: `observe` (Q-values, the virtual game's sets D_t as bit masks, and
+//! the ABAP keys of the current beliefs) and `filter` (the belief update, then the Q-values of
+//! the new beliefs for the TD target). `learn` adds the step's summed update, computed on the
+//! beliefs before the filter; `reset` returns environments to the initial belief. A backend
+//! may defer `learn` and `reset` to its next call, so long as every answer reflects them.
+//! Beliefs never leave the backend: what crosses per step is O(E * (joint actions + key)).
+//! The CPU backend (`belief::sparse`) is the reference; the GPU backend (`gpu::backend`) must
+//! agree with it within a stated tolerance.
 
 use crate::history::BeliefKey;
 
@@ -24,31 +28,99 @@ pub struct FilterReport {
     pub fallbacks: usize,
 }
 
+/// Words of one environment's D_t mask.
+pub fn mask_words(joint_actions: usize) -> usize {
+    joint_actions.div_ceil(32)
+}
+
+pub fn in_mask(mask: &[u32], u: usize) -> bool {
+    mask[u / 32] >> (u % 32) & 1 == 1
+}
+
 pub trait Backend: Send {
     /// A short description, e.g. "cpu (sparse f32, 2 threads)".
     fn describe(&self) -> String;
     fn envs(&self) -> usize;
+    fn set_theta(&mut self, theta: &[f32]);
+    fn theta(&mut self) -> Vec<f32>;
     /// Sets the listed environments' beliefs to the initial belief.
     fn reset(&mut self, envs: &[usize]);
-    /// Filters every belief: joint action `actions[e]`, joint observation
-    /// `obs[e * robots .. (e + 1) * robots]`. Environments flagged in `skip` are left as they are.
-    fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport;
-    /// `out[e * U + u] = sum_i b_e(i) theta[i * U + u]`.
-    fn q_values(&self, theta: &[f32], out: &mut [f32]);
-    /// Each belief's key for the ABAP history.
-    fn keys(&self, out: &mut [BeliefKey]);
-    /// Adds the step's summed update to theta, for the beliefs as they were before the last
-    /// `update` (the update needs `Q(b', .)` first). `coeff[e]` is `alpha * delta` (semi-gradient) or
-    /// `alpha` (soft aggregation, then `target[e]` is used); environments with `coeff[e] == 0`
-    /// contribute nothing.
-    fn apply_update(
-        &self,
-        theta: &mut [f32],
-        form: UpdateForm,
-        actions: &[u32],
-        coeff: &[f32],
-        target: &[f32],
+    /// For the current beliefs: `q[e * U + u] = sum_i b_e(i) theta[i * U + u]`; the mask of
+    /// `D_t = {u : Q(b_e, u) >= max Q(b_e, .) - delta}` in `mask[e * W ..]`; with `keys`, each
+    /// belief's ABAP key.
+    fn observe(
+        &mut self,
+        delta: f64,
+        q: &mut [f32],
+        mask: &mut [u32],
+        keys: Option<&mut [BeliefKey]>,
     );
+    /// Filters every belief: joint action `actions[e]`, joint observation
+    /// `obs[e * robots .. (e + 1) * robots]`; environments flagged in `skip` keep theirs. With
+    /// `q_next`, the Q-values of the new beliefs under the current theta.
+    fn filter(
+        &mut self,
+        actions: &[u32],
+        obs: &[u32],
+        skip: &[bool],
+        q_next: Option<&mut [f32]>,
+    ) -> FilterReport;
+    /// Adds the step's summed update to theta, for the beliefs as they were before the last
+    /// `filter`. `coeff[e]` is `alpha * delta` (semi-gradient) or `alpha` (soft aggregation,
+    /// then `target[e]` is used); environments with `coeff[e] == 0` contribute nothing.
+    fn learn(&mut self, form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]);
     /// The belief of one environment as (joint state, probability) pairs, for inspection.
-    fn belief(&self, env: usize) -> Vec<(usize, f64)>;
+    fn belief(&mut self, env: usize) -> Vec<(usize, f64)>;
+}
+
+/// Where backends are made: the CPU, or one opened GPU device shared by every backend.
+#[derive(Clone)]
+pub enum Device {
+    Cpu,
+    Gpu(std::sync::Arc<crate::gpu::Gpu>),
+}
+
+impl Device {
+    /// Resolves `--backend`: `auto` takes a hardware adapter when there is one, else the CPU.
+    pub fn open(choice: crate::gpu::BackendChoice) -> crate::error::Result<Device> {
+        use crate::gpu::{BackendChoice, Gpu};
+        Ok(match choice {
+            BackendChoice::Cpu => Device::Cpu,
+            BackendChoice::Auto => match Gpu::open(true)? {
+                Some(g) => Device::Gpu(std::sync::Arc::new(g)),
+                None => Device::Cpu,
+            },
+            BackendChoice::Gpu => match Gpu::open(false)? {
+                Some(g) => Device::Gpu(std::sync::Arc::new(g)),
+                None => {
+                    return Err(crate::error::Error::invalid(
+                        "--backend",
+                        "gpu: no GPU adapter found (try --backend cpu or auto)",
+                    ));
+                }
+            },
+        })
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            Device::Cpu => format!("cpu (sparse f32, {} threads)", rayon::current_num_threads()),
+            Device::Gpu(g) => format!("gpu: {}", g.describe()),
+        }
+    }
+
+    pub fn backend(
+        &self,
+        game: &std::sync::Arc<crate::model::team::TeamGame>,
+        envs: usize,
+    ) -> crate::error::Result<Box<dyn Backend>> {
+        Ok(match self {
+            Device::Cpu => Box::new(crate::belief::sparse::CpuBackend::new(game.clone(), envs)),
+            Device::Gpu(g) => Box::new(crate::gpu::backend::GpuBackend::new(
+                g.clone(),
+                game.clone(),
+                envs,
+            )?),
+        })
+    }
 }

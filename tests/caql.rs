@@ -2,7 +2,7 @@
 //! them through `CAQL_BENCHMARKS` (set by `.ci/run`); elsewhere they print that they were
 //! skipped, unless `CAQL_REQUIRE_BENCHMARKS=1`, which makes a missing folder a failure.
 
-use caql::backend::{Backend, UpdateForm};
+use caql::backend::{Backend, Device, UpdateForm};
 use caql::belief::{exact, sparse::CpuBackend};
 use caql::config::Config;
 use caql::history::{BeliefKey, History, Metric, Play};
@@ -484,7 +484,7 @@ mod belief {
         let pred = exact::predict(&g, &b, 15);
         assert!(nb.iter().zip(&pred).all(|(a, p)| (a - p).abs() < 1e-12));
         let mut cpu = CpuBackend::new(g.clone(), 1);
-        cpu.update(&[15], &[z[0] as u32, z[1] as u32], &[false]);
+        cpu.filter(&[15], &[z[0] as u32, z[1] as u32], &[false], None);
         assert!(cpu.belief(0).iter().all(|e| e.1.is_finite()));
     }
 
@@ -513,7 +513,7 @@ mod belief {
                     }
                     xs[i] = y;
                 }
-                cpu.update(&us, &obs, &skip);
+                cpu.filter(&us, &obs, &skip, None);
                 for i in 0..e {
                     if skip[i] {
                         xs[i] = g.start_state();
@@ -548,7 +548,8 @@ mod belief {
         let na = g.joint_actions;
         let theta: Vec<f32> = (0..g.joint_states * na).map(|k| (k % 7) as f32).collect();
         let mut q = vec![0.0; 2 * na];
-        cpu.q_values(&theta, &mut q);
+        cpu.set_theta(&theta);
+        cpu.observe(0.0, &mut q, &mut vec![0; 2], None);
         let b0 = exact::initial(&g);
         for u in 0..na {
             let want: f64 = (0..g.joint_states)
@@ -561,15 +562,10 @@ mod belief {
             );
         }
         // One summed update over two environments in the initial belief.
-        let mut th = vec![0.0f32; g.joint_states * na];
-        cpu.update(&[0, 0], &[0, 0, 0, 0], &[true, true]);
-        cpu.apply_update(
-            &mut th,
-            UpdateForm::SemiGradient,
-            &[5, 5],
-            &[1.0, 2.0],
-            &[0.0, 0.0],
-        );
+        cpu.set_theta(&vec![0.0f32; g.joint_states * na]);
+        cpu.filter(&[0, 0], &[0, 0, 0, 0], &[true, true], None);
+        cpu.learn(UpdateForm::SemiGradient, &[5, 5], &[1.0, 2.0], &[0.0, 0.0]);
+        let th = cpu.theta();
         let x = (0..g.joint_states).find(|&x| b0[x] > 0.0).unwrap();
         assert!((th[x * na + 5] as f64 - 3.0 * b0[x]).abs() < 1e-6);
     }
@@ -856,12 +852,12 @@ mod learning {
             .num_threads(1)
             .build()
             .unwrap()
-            .install(|| train::train(&c, &g, &mut |_, _| {}));
+            .install(|| train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap());
         let two = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
             .build()
             .unwrap()
-            .install(|| train::train(&c, &g, &mut |_, _| {}));
+            .install(|| train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap());
         assert!(
             one.theta
                 .iter()
@@ -880,7 +876,7 @@ mod learning {
         );
         let mut c3 = c.clone();
         c3.learn.seed = 2;
-        let other = train::train(&c3, &g, &mut |_, _| {});
+        let other = train::train(&c3, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
         assert!(
             other.theta != one.theta,
             "another seed must give another run"
@@ -892,7 +888,7 @@ mod learning {
         let g = game(2, CAMERA);
         for m in Method::ALL {
             let c = cfg(m);
-            let t = train::train(&c, &g, &mut |_, _| {});
+            let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
             assert!(t.theta.iter().all(|v| v.is_finite()));
             let s = train::evaluate(
                 &c,
@@ -901,8 +897,10 @@ mod learning {
                 &t.theta,
                 &t.history,
                 t.transitions,
+                &Device::Cpu,
                 &mut |_, _| {},
-            );
+            )
+            .unwrap();
             assert_eq!(s.trials, 20);
             assert!(s.mean_return.is_finite() && (0.0..=1.0).contains(&s.success));
         }
@@ -920,15 +918,17 @@ mod learning {
             &q,
             &History::new(1, Metric::L2),
             0,
+            &Device::Cpu,
             &mut |_, _| {},
-        );
+        )
+        .unwrap();
         assert!(s.success >= 0.9, "QMDP success {}", s.success);
     }
 
     #[test]
     fn checkpoint_round_trip_and_corruption() {
         let g = game(2, CAMERA);
-        let t = train::train(&cfg(Method::Caql), &g, &mut |_, _| {});
+        let t = train::train(&cfg(Method::Caql), &g, &Device::Cpu, &mut |_, _| {}).unwrap();
         let header = caql::checkpoint::Header {
             scenario: "small".into(),
             method: "caql".into(),
@@ -1043,5 +1043,102 @@ mod cli {
         let (code, out, _) = caql(&["simulate", "isr", "--steps", "5", "--seed", "2"]);
         assert_eq!(code, 0);
         assert_eq!(out.lines().count(), 7, "{out}");
+    }
+}
+
+mod shaders {
+    use caql::gpu::{ALL_KERNELS, Access};
+    use caql::kernels::layout::{KeyEntry, Params, Pred};
+
+    fn module(spec: &caql::gpu::KernelSpec) -> (naga::Module, naga::valid::ModuleInfo) {
+        let src = spec.wgsl();
+        let m = naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| {
+            panic!("{}: {}", spec.name, e.emit_to_string(&src));
+        });
+        let info = naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        )
+        .validate(&m)
+        .unwrap_or_else(|e| panic!("{}: {}", spec.name, e.emit_to_string(&src)));
+        (m, info)
+    }
+
+    #[test]
+    fn every_kernel_validates_and_its_bindings_match_the_rust_table() {
+        for spec in ALL_KERNELS {
+            let (m, _) = module(spec);
+            let mut seen = vec![false; spec.bindings.len()];
+            for (_, g) in m.global_variables.iter() {
+                let Some(rb) = &g.binding else { continue };
+                assert_eq!(rb.group, 0, "{}: group", spec.name);
+                let i = rb.binding as usize;
+                assert!(
+                    i < spec.bindings.len(),
+                    "{}: binding {i} not in the table",
+                    spec.name
+                );
+                let access = match g.space {
+                    naga::AddressSpace::Uniform => Access::Uniform,
+                    naga::AddressSpace::Storage { access } => {
+                        if access.contains(naga::StorageAccess::STORE) {
+                            Access::ReadWrite
+                        } else {
+                            Access::Read
+                        }
+                    }
+                    other => panic!("{}: binding {i} in {other:?}", spec.name),
+                };
+                assert_eq!(
+                    access, spec.bindings[i],
+                    "{}: binding {i} ({:?})",
+                    spec.name, g.name
+                );
+                seen[i] = true;
+            }
+            assert!(
+                seen.iter().all(|&s| s),
+                "{}: table has bindings the shader lacks",
+                spec.name
+            );
+            for ep in spec.entry_points {
+                assert!(
+                    m.entry_points.iter().any(|e| e.name == *ep),
+                    "{}: no entry point {ep}",
+                    spec.name
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn wgsl_structs_have_the_size_of_their_rust_mirrors() {
+        let (m, _) = module(&caql::gpu::BELIEF_PREDICT);
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(m.to_ctx()).unwrap();
+        let size_of = |name: &str| {
+            let (h, _) = m
+                .types
+                .iter()
+                .find(|(_, t)| t.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("no WGSL struct {name}"));
+            layouter[h].size as usize
+        };
+        assert_eq!(size_of("Params"), std::mem::size_of::<Params>());
+        assert_eq!(size_of("Pred"), std::mem::size_of::<Pred>());
+        assert_eq!(size_of("KeyEntry"), std::mem::size_of::<KeyEntry>());
+        // Field offsets of Params, in declaration order.
+        let (h, _) = m
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some("Params"))
+            .unwrap();
+        let naga::TypeInner::Struct { members, .. } = &m.types[h].inner else {
+            panic!("Params is a struct")
+        };
+        assert_eq!(members.len(), std::mem::size_of::<Params>() / 4);
+        for (i, mem) in members.iter().enumerate() {
+            assert_eq!(mem.offset as usize, 4 * i, "Params.{:?}", mem.name);
+        }
     }
 }

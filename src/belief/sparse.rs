@@ -66,12 +66,14 @@ pub struct CpuBackend {
     pre_start: Vec<u32>,
     pre: Vec<(u32, f32)>,
     beliefs: Vec<SparseBelief>,
-    /// The beliefs before the last `update`, which `apply_update` reads.
+    /// The beliefs before the last `filter`, which `learn` reads.
     prev: Vec<SparseBelief>,
+    theta: Vec<f32>,
 }
 
 impl CpuBackend {
     pub fn new(game: Arc<TeamGame>, envs: usize) -> CpuBackend {
+        let theta = vec![0.0; game.joint_states * game.joint_actions];
         let init = Arc::new(Initial::new(&game));
         let mut lists: Vec<Vec<(u32, f32)>> = vec![Vec::new(); game.s1 * 4];
         for s in 0..game.s1 {
@@ -101,6 +103,7 @@ impl CpuBackend {
             pre,
             prev: beliefs.clone(),
             beliefs,
+            theta,
         }
     }
 
@@ -266,22 +269,21 @@ impl CpuBackend {
     }
 }
 
-impl Backend for CpuBackend {
-    fn describe(&self) -> String {
-        format!("cpu (sparse f32, {} threads)", rayon::current_num_threads())
-    }
-
-    fn envs(&self) -> usize {
-        self.beliefs.len()
-    }
-
-    fn reset(&mut self, envs: &[usize]) {
-        for &e in envs {
-            self.beliefs[e] = SparseBelief {
-                initial: true,
-                ..Default::default()
-            };
-        }
+impl CpuBackend {
+    fn q_of(&self, beliefs: &[SparseBelief], out: &mut [f32]) {
+        let na = self.game.joint_actions;
+        let theta = &self.theta;
+        out.par_chunks_mut(na)
+            .zip(beliefs.par_iter())
+            .for_each(|(q, b)| {
+                q.fill(0.0);
+                self.for_each_entry(b, |x, p| {
+                    let row = &theta[x * na..(x + 1) * na];
+                    for (qu, &t) in q.iter_mut().zip(row) {
+                        *qu += p * t;
+                    }
+                });
+            });
     }
 
     fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport {
@@ -312,44 +314,87 @@ impl Backend for CpuBackend {
         }
         report
     }
+}
 
-    fn q_values(&self, theta: &[f32], out: &mut [f32]) {
-        let na = self.game.joint_actions;
-        out.par_chunks_mut(na)
-            .zip(self.beliefs.par_iter())
-            .for_each(|(q, b)| {
-                q.fill(0.0);
-                self.for_each_entry(b, |x, p| {
-                    let row = &theta[x * na..(x + 1) * na];
-                    for (qu, &t) in q.iter_mut().zip(row) {
-                        *qu += p * t;
-                    }
-                });
-            });
+impl Backend for CpuBackend {
+    fn describe(&self) -> String {
+        format!("cpu (sparse f32, {} threads)", rayon::current_num_threads())
     }
 
-    fn keys(&self, out: &mut [BeliefKey]) {
-        out.par_iter_mut()
-            .zip(self.beliefs.par_iter())
-            .for_each(|(k, b)| {
-                *k = if b.initial {
-                    let n = self.init.support.len().min(KEY_LEN);
-                    BeliefKey::from_pairs(self.init.support[..n].iter().map(|&x| (x, self.init.p)))
-                } else {
-                    BeliefKey::top(&b.idx, &b.p)
-                };
-            });
+    fn envs(&self) -> usize {
+        self.beliefs.len()
     }
 
-    fn apply_update(
-        &self,
-        theta: &mut [f32],
-        form: UpdateForm,
-        actions: &[u32],
-        coeff: &[f32],
-        target: &[f32],
+    fn set_theta(&mut self, theta: &[f32]) {
+        assert_eq!(theta.len(), self.theta.len(), "theta has J * U entries");
+        self.theta.copy_from_slice(theta);
+    }
+
+    fn theta(&mut self) -> Vec<f32> {
+        self.theta.clone()
+    }
+
+    fn reset(&mut self, envs: &[usize]) {
+        for &e in envs {
+            self.beliefs[e] = SparseBelief {
+                initial: true,
+                ..Default::default()
+            };
+        }
+    }
+
+    fn observe(
+        &mut self,
+        delta: f64,
+        q: &mut [f32],
+        mask: &mut [u32],
+        keys: Option<&mut [BeliefKey]>,
     ) {
+        self.q_of(&self.beliefs, q);
         let na = self.game.joint_actions;
+        let w = crate::backend::mask_words(na);
+        for (qe, me) in q.chunks(na).zip(mask.chunks_mut(w)) {
+            let max = qe.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+            me.fill(0);
+            for (u, &v) in qe.iter().enumerate() {
+                if v as f64 >= max - delta {
+                    me[u / 32] |= 1 << (u % 32);
+                }
+            }
+        }
+        if let Some(out) = keys {
+            out.par_iter_mut()
+                .zip(self.beliefs.par_iter())
+                .for_each(|(k, b)| {
+                    *k = if b.initial {
+                        let n = self.init.support.len().min(KEY_LEN);
+                        BeliefKey::from_pairs(
+                            self.init.support[..n].iter().map(|&x| (x, self.init.p)),
+                        )
+                    } else {
+                        BeliefKey::top(&b.idx, &b.p)
+                    };
+                });
+        }
+    }
+
+    fn filter(
+        &mut self,
+        actions: &[u32],
+        obs: &[u32],
+        skip: &[bool],
+        q_next: Option<&mut [f32]>,
+    ) -> FilterReport {
+        let report = self.update(actions, obs, skip);
+        if let Some(q) = q_next {
+            self.q_of(&self.beliefs, q);
+        }
+        report
+    }
+
+    fn learn(&mut self, form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]) {
+        let na = self.game.joint_actions;
+        let mut theta = std::mem::take(&mut self.theta);
         match form {
             UpdateForm::SemiGradient => {
                 for (e, b) in self.prev.iter().enumerate() {
@@ -377,9 +422,10 @@ impl Backend for CpuBackend {
                 }
             }
         }
+        self.theta = theta;
     }
 
-    fn belief(&self, env: usize) -> Vec<(usize, f64)> {
+    fn belief(&mut self, env: usize) -> Vec<(usize, f64)> {
         let mut v = Vec::new();
         self.for_each_entry(&self.beliefs[env], |x, p| v.push((x, p as f64)));
         v

@@ -5,6 +5,7 @@ mod reproduce;
 mod show;
 
 use anyhow::{Context, Result, bail};
+use caql::backend::{Backend, Device};
 use caql::belief::exact;
 use caql::checkpoint;
 use caql::config::{Config, Method};
@@ -36,6 +37,12 @@ pub struct Cli {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, global = true)]
     threads: Option<usize>,
+    /// Where beliefs and theta live: `auto` takes a hardware GPU adapter when one exists
+    /// (and says which), else the CPU; `gpu` takes any adapter, software ones included.
+    #[arg(long, global = true, default_value = "auto", value_parser = ["auto", "gpu", "cpu"])]
+    backend: String,
+    #[arg(skip)]
+    device: std::sync::OnceLock<Device>,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -161,7 +168,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
                     cfg.learn.seed
                 ))
             });
-            train_run(cli, &cfg, &dir)?;
+            train_run(cli, &cfg, &dir, false)?;
             Ok(())
         }
         Cmd::Eval { run, set } => eval_run(cli, run, set),
@@ -283,7 +290,7 @@ fn simulate(
         }
     };
     let game = Arc::new(TeamGame::new(map, robots, sensing, 0.95, 8 << 30)?);
-    let mut backend = train::cpu_backend(&game, 1);
+    let mut backend = caql::belief::sparse::CpuBackend::new(game.clone(), 1);
     let mut env = Stream::for_env(seed, 0);
     let mut pick = Stream::for_agent(seed, 0, 0);
     let mut x = game.start_state();
@@ -307,7 +314,7 @@ fn simulate(
             backend.reset(&[0]);
             x = game.start_state();
         } else {
-            backend.update(&[u as u32], &obs, &[false]);
+            backend.filter(&[u as u32], &obs, &[false], None);
             x = y;
         }
         let b = backend.belief(0);
@@ -396,20 +403,32 @@ fn git_revision() -> String {
 }
 
 /// Trains and writes the run folder: config.toml, run.json, curve.csv, curve.jsonl, params.bin.
-pub(crate) fn train_run(cli: &Cli, cfg: &Config, dir: &Path) -> Result<train::Trained> {
+/// With `silent`, no bar and no summary line (a caller reports instead).
+pub(crate) fn train_run(
+    cli: &Cli,
+    cfg: &Config,
+    dir: &Path,
+    silent: bool,
+) -> Result<train::Trained> {
     let game = game_of(cfg)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let started = std::time::Instant::now();
-    let pb = bar(
-        cli,
-        cfg.learn.transitions,
-        &format!("train {}", cfg.learn.method.name()),
-    );
-    let trained = train::train(cfg, &game, &mut |d, _| pb.set_position(d));
+    let pb = if silent {
+        ProgressBar::hidden()
+    } else {
+        bar(
+            cli,
+            cfg.learn.transitions,
+            &format!("train {}", cfg.learn.method.name()),
+        )
+    };
+    let device = device(cli)?;
+    let trained = train::train(cfg, &game, device, &mut |d, _| pb.set_position(d))?;
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     write_run(cfg, &game, &trained, dir, wall)?;
-    if cli.json {
+    if silent {
+    } else if cli.json {
         println!(
             "{}",
             serde_json::json!({"run": dir, "transitions": trained.transitions, "wall_s": wall, "final": trained.curve.last()})
@@ -477,17 +496,31 @@ pub(crate) fn eval_stats(
     theta: &[f32],
     history: &caql::history::History,
     t: u64,
-) -> EvalStats {
+) -> Result<EvalStats> {
     let pb = bar(
         cli,
         cfg.eval.trials as u64,
         &format!("eval {}", method.name()),
     );
-    let s = train::evaluate(cfg, game, method, theta, history, t, &mut |d, _| {
+    let device = device(cli)?;
+    let s = train::evaluate(cfg, game, method, theta, history, t, device, &mut |d, _| {
         pb.set_position(d)
-    });
+    })?;
     pb.finish_and_clear();
-    s
+    Ok(s)
+}
+
+/// The backend device, opened on first use; says which one when it is not plain CPU.
+pub(crate) fn device(cli: &Cli) -> Result<&Device> {
+    if let Some(d) = cli.device.get() {
+        return Ok(d);
+    }
+    let choice = caql::gpu::BackendChoice::parse(&cli.backend).expect("clap checked it");
+    let d = Device::open(choice)?;
+    if !cli.quiet && !cli.json {
+        eprintln!("backend: {}", d.describe());
+    }
+    Ok(cli.device.get_or_init(|| d))
 }
 
 fn eval_run(cli: &Cli, run: &Path, set: &[String]) -> Result<()> {
@@ -531,7 +564,7 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String]) -> Result<()> {
         &theta,
         &history,
         header.transitions,
-    );
+    )?;
     if cli.json {
         println!(
             "{}",

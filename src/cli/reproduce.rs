@@ -53,16 +53,7 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
             let game = game_of(&cfg)?;
             let t0 = std::time::Instant::now();
             let run_dir = out.join("runs").join(format!("{id}-{}", method.name()));
-            let trained = train_run(
-                &Cli {
-                    quiet: true,
-                    json: false,
-                    threads: None,
-                    cmd: super::Cmd::Scenarios,
-                },
-                &cfg,
-                &run_dir,
-            )?;
+            let trained = train_run(cli, &cfg, &run_dir, true)?;
             let train_s = t0.elapsed().as_secs_f64();
             let stats = eval_stats(
                 cli,
@@ -72,7 +63,7 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
                 &trained.theta,
                 &trained.history,
                 trained.transitions,
-            );
+            )?;
             if !cli.quiet && !cli.json {
                 eprintln!(
                     "{:<9} {:<9} return {:>7.3} ± {:>6.3}  success {:>6.2}%  coordination {:>5.1}%  ({:.0}s learning, {:.0}s total)",

@@ -30,6 +30,7 @@ pub struct Envs {
     pub space: JointSpace,
     q: Vec<f32>,
     q_next: Vec<f32>,
+    mask: Vec<u32>,
     keys: Vec<BeliefKey>,
     actions: Vec<u32>,
     obs: Vec<u32>,
@@ -55,6 +56,7 @@ impl Envs {
             space,
             q: vec![0.0; e * game.joint_actions],
             q_next: vec![0.0; e * game.joint_actions],
+            mask: vec![0; e * crate::backend::mask_words(game.joint_actions)],
             keys: vec![BeliefKey::default(); e],
             actions: vec![0; e],
             obs: vec![0; e * n],
@@ -86,7 +88,6 @@ impl Envs {
         &mut self,
         cfg: &Config,
         method: Method,
-        theta: &mut [f32],
         history: &mut History,
         t: u64,
         learn: bool,
@@ -96,11 +97,14 @@ impl Envs {
     ) -> StepTotals {
         let na = self.game.joint_actions;
         let e_count = self.len();
-        self.backend.q_values(theta, &mut self.q);
         let use_history = method == Method::Caql;
-        if use_history || learn {
-            self.backend.keys(&mut self.keys);
-        }
+        self.backend.observe(
+            delta,
+            &mut self.q,
+            &mut self.mask,
+            use_history.then_some(&mut self.keys[..]),
+        );
+        let words = crate::backend::mask_words(na);
         let near: Vec<Vec<(u32, u64)>> = if use_history {
             let m = cfg.abap.m;
             self.keys
@@ -127,7 +131,10 @@ impl Envs {
                 continue;
             }
             let q = &self.q[e * na..(e + 1) * na];
-            policy::virtual_game(q, delta, &mut in_d);
+            let m = &self.mask[e * words..(e + 1) * words];
+            for (u, d) in in_d.iter_mut().enumerate() {
+                *d = crate::backend::in_mask(m, u);
+            }
             let shared = Shared {
                 space: self.space,
                 q,
@@ -172,10 +179,14 @@ impl Envs {
         }
         totals.fallbacks = self
             .backend
-            .update(&self.actions, &self.obs, &skip)
+            .filter(
+                &self.actions,
+                &self.obs,
+                &skip,
+                learn.then_some(&mut self.q_next[..]),
+            )
             .fallbacks as u64;
         if learn {
-            self.backend.q_values(theta, &mut self.q_next);
             let alpha = cfg.alpha(t) as f32;
             let gamma = self.game.gamma as f32;
             let mut coeff = vec![0.0f32; e_count];
@@ -204,8 +215,7 @@ impl Envs {
                 Form::SemiGradient => UpdateForm::SemiGradient,
                 Form::SoftAggregation => UpdateForm::SoftAggregation,
             };
-            self.backend
-                .apply_update(theta, form, &self.actions, &coeff, &target);
+            self.backend.learn(form, &self.actions, &coeff, &target);
             if use_history {
                 for e in 0..e_count {
                     history.push(Play {

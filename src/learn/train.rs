@@ -1,9 +1,9 @@
 //! Learning runs, the paper's evaluation protocol, and the QMDP planning reference.
 
 use super::run::Envs;
-use crate::backend::Backend;
-use crate::belief::sparse::CpuBackend;
+use crate::backend::Device;
 use crate::config::{Config, Method};
+use crate::error::Result;
 use crate::history::History;
 use crate::model::team::{COLLISION_REWARD, GOAL_REWARD, TeamGame};
 use rayon::prelude::*;
@@ -32,27 +32,27 @@ pub struct Trained {
     pub transitions: u64,
 }
 
-pub fn cpu_backend(game: &Arc<TeamGame>, envs: usize) -> Box<dyn Backend> {
-    Box::new(CpuBackend::new(game.clone(), envs))
-}
-
 /// Learns `cfg.learn.transitions` transitions with `cfg.learn.envs` environments.
 /// `progress(done, total)` is called after every step.
-pub fn train(cfg: &Config, game: &Arc<TeamGame>, progress: &mut dyn FnMut(u64, u64)) -> Trained {
+pub fn train(
+    cfg: &Config,
+    game: &Arc<TeamGame>,
+    device: &Device,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<Trained> {
     let method = cfg.learn.method;
-    let mut theta = vec![0.0f32; game.joint_states * game.joint_actions];
     let mut history = History::new(cfg.abap.history, cfg.abap.metric);
     let mut curve = Vec::new();
     if method == Method::Qmdp {
-        return Trained {
+        return Ok(Trained {
             theta: qmdp(game),
             history,
             curve,
             transitions: 0,
-        };
+        });
     }
     let e = cfg.learn.envs;
-    let mut envs = Envs::new(game.clone(), cpu_backend(game, e), cfg.learn.seed, 0);
+    let mut envs = Envs::new(game.clone(), device.backend(game, e)?, cfg.learn.seed, 0);
     let done = vec![false; e];
     let mut rewards = vec![0.0; e];
     let total = cfg.learn.transitions;
@@ -66,7 +66,6 @@ pub fn train(cfg: &Config, game: &Arc<TeamGame>, progress: &mut dyn FnMut(u64, u
         let s = envs.step(
             cfg,
             method,
-            &mut theta,
             &mut history,
             t,
             true,
@@ -102,12 +101,12 @@ pub fn train(cfg: &Config, game: &Arc<TeamGame>, progress: &mut dyn FnMut(u64, u
         }
         progress(t.min(total), total);
     }
-    Trained {
-        theta,
+    Ok(Trained {
+        theta: envs.backend.theta(),
         history,
         curve,
         transitions: t,
-    }
+    })
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -130,22 +129,24 @@ pub fn evaluate(
     theta: &[f32],
     history: &History,
     learnt_t: u64,
+    device: &Device,
     progress: &mut dyn FnMut(u64, u64),
-) -> EvalStats {
+) -> Result<EvalStats> {
     let ev = &cfg.eval;
     let delta = if method == Method::Qmdp {
         0.0
     } else {
         cfg.delta(learnt_t)
     };
-    let mut theta = theta.to_vec();
     let mut hist = history.clone();
     let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
         (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
     let mut first = 0;
     while first < ev.trials {
         let b = ev.batch.min(ev.trials - first);
-        let mut envs = Envs::new(game.clone(), cpu_backend(game, b), ev.seed, first);
+        let mut backend = device.backend(game, b)?;
+        backend.set_theta(theta);
+        let mut envs = Envs::new(game.clone(), backend, ev.seed, first);
         let mut done = vec![false; b];
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];
@@ -154,7 +155,6 @@ pub fn evaluate(
             let s = envs.step(
                 cfg,
                 method,
-                &mut theta,
                 &mut hist,
                 learnt_t,
                 false,
@@ -186,14 +186,14 @@ pub fn evaluate(
     let n = returns.len() as f64;
     let mean = returns.iter().sum::<f64>() / n;
     let var = returns.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / (n - 1.0).max(1.0);
-    EvalStats {
+    Ok(EvalStats {
         trials: returns.len(),
         mean_return: mean,
         std_return: var.sqrt(),
         success: successes as f64 / n,
         coordination: coord as f64 / steps.max(1) as f64,
         collisions_per_trial: collisions as f64 / n,
-    }
+    })
 }
 
 /// QMDP's table: value iteration on the fully observable team game, as a theta-shaped

@@ -185,6 +185,11 @@ impl TeamGame {
         &self.moves[s * 4 + a]
     }
 
+    /// The cells a single-robot move can end in (staying included), `u32::MAX`-padded.
+    pub fn robot_support(&self, s: usize, a: usize) -> &[u32; 3] {
+        &self.support[s * 4 + a]
+    }
+
     /// The paper's rule: two robots' sets of possible end cells (staying included) intersect.
     pub fn collides(&self, t: &Tuple, u: usize) -> bool {
         for i in 0..self.robots {
