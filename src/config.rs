@@ -72,6 +72,8 @@ pub struct LearnConfig {
     pub alpha0: f64,
     pub alpha_scale: f64,
     pub alpha_power: f64,
+    /// Every entry of theta at the start (0: the paper's; a positive value is optimism).
+    pub theta0: f64,
     /// `eps_t = eps0 / (1 + t / eps_scale)` (GLIE: sums to infinity, tends to 0).
     pub eps0: f64,
     pub eps_scale: f64,
@@ -135,6 +137,7 @@ impl Default for Config {
                 alpha0: 0.5,
                 alpha_scale: 200_000.0,
                 alpha_power: 0.6,
+                theta0: 0.0,
                 eps0: 0.3,
                 eps_scale: 200_000.0,
                 tau0: 1.0,
@@ -234,6 +237,9 @@ impl Config {
                 "eval",
                 "trials, horizon and batch must be at least 1".into(),
             );
+        }
+        if !l.theta0.is_finite() {
+            return bad("learn.theta0", format!("must be finite, got {}", l.theta0));
         }
         if !(l.alpha_power > 0.5 && l.alpha_power <= 1.0) {
             return bad(

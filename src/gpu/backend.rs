@@ -17,7 +17,7 @@ use super::{
 use crate::backend::{Backend, FilterReport, UpdateForm};
 use crate::error::{Error, Result};
 use crate::history::BeliefKey;
-use crate::kernels::layout::{BLOCK, KEY_LEN, KeyEntry, NONE, Params, Tables, VG_BLOCK};
+use crate::kernels::layout::{KEY_LEN, KeyEntry, NONE, Params, Tables};
 use crate::model::team::TeamGame;
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
@@ -25,12 +25,12 @@ use wgpu::util::DeviceExt;
 /// Most environments one dispatch dimension reaches.
 const MAX_CHUNK_ENVS: usize = 65535;
 
-struct Kernel {
-    layout: wgpu::BindGroupLayout,
-    pipelines: Vec<wgpu::ComputePipeline>,
+pub(crate) struct Kernel {
+    pub(crate) layout: wgpu::BindGroupLayout,
+    pub(crate) pipelines: Vec<wgpu::ComputePipeline>,
 }
 
-fn kernel(device: &wgpu::Device, spec: &KernelSpec) -> Kernel {
+pub(crate) fn kernel(device: &wgpu::Device, spec: &KernelSpec) -> Kernel {
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some(spec.name),
         source: wgpu::ShaderSource::Wgsl(spec.wgsl().into()),
@@ -80,7 +80,11 @@ fn kernel(device: &wgpu::Device, spec: &KernelSpec) -> Kernel {
     Kernel { layout, pipelines }
 }
 
-fn bind(device: &wgpu::Device, k: &Kernel, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+pub(crate) fn bind(
+    device: &wgpu::Device,
+    k: &Kernel,
+    buffers: &[&wgpu::Buffer],
+) -> wgpu::BindGroup {
     let entries: Vec<wgpu::BindGroupEntry> = buffers
         .iter()
         .enumerate()
@@ -153,7 +157,7 @@ pub struct GpuBackend {
     host_keys: Vec<KeyEntry>,
 }
 
-fn storage(device: &wgpu::Device, label: &str, bytes: usize) -> wgpu::Buffer {
+pub(crate) fn storage(device: &wgpu::Device, label: &str, bytes: usize) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: bytes.max(4) as u64,
@@ -164,7 +168,7 @@ fn storage(device: &wgpu::Device, label: &str, bytes: usize) -> wgpu::Buffer {
     })
 }
 
-fn staging(device: &wgpu::Device, label: &str, bytes: usize) -> wgpu::Buffer {
+pub(crate) fn staging(device: &wgpu::Device, label: &str, bytes: usize) -> wgpu::Buffer {
     device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: bytes.max(4) as u64,
@@ -356,17 +360,19 @@ impl GpuBackend {
 
     /// Records the deferred update and resets at the head of `pass`.
     fn encode_pending(&mut self, pass: &mut wgpu::ComputePass) {
-        let blocks = self.game.joint_states.div_ceil(BLOCK as usize) as u32;
         if let Some(form) = self.pending_learn.take() {
             pass.set_pipeline(&self.kernels.update.pipelines[0]);
             for c in &self.chunks {
                 pass.set_bind_group(0, &c.update[1 - self.cur], &[]);
-                pass.dispatch_workgroups(blocks, 1, 1);
+                let [x, y, z] = (THETA_UPDATE.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
             }
             if form == UpdateForm::SoftAggregation {
                 pass.set_pipeline(&self.kernels.update.pipelines[1]);
-                pass.set_bind_group(0, &self.chunks[0].update[1 - self.cur], &[]);
-                pass.dispatch_workgroups(blocks, 1, 1);
+                let c = &self.chunks[0];
+                pass.set_bind_group(0, &c.update[1 - self.cur], &[]);
+                let [x, y, z] = (THETA_UPDATE.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
             }
         }
         if self.any_reset {
@@ -377,7 +383,8 @@ impl GpuBackend {
                     .queue
                     .write_buffer(&c.reset, 0, bytemuck::cast_slice(flags));
                 pass.set_bind_group(0, &c.reset_bg[self.cur], &[]);
-                pass.dispatch_workgroups(blocks, c.envs as u32, 1);
+                let [x, y, z] = (BELIEF_RESET.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
             }
             self.pending_reset.fill(0);
             self.any_reset = false;
@@ -491,14 +498,17 @@ impl Backend for GpuBackend {
             for c in &self.chunks {
                 pass.set_pipeline(&self.kernels.q.pipelines[0]);
                 pass.set_bind_group(0, &c.q_of[self.cur], &[]);
-                pass.dispatch_workgroups(c.envs as u32, 1, 1);
+                let [x, y, z] = (Q_VALUES.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
                 pass.set_pipeline(&self.kernels.vg.pipelines[0]);
                 pass.set_bind_group(0, &c.vg, &[]);
-                pass.dispatch_workgroups((c.envs as u32).div_ceil(VG_BLOCK), 1, 1);
+                let [x, y, z] = (VIRTUAL_GAME.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
                 if want_keys {
                     pass.set_pipeline(&self.kernels.key.pipelines[0]);
                     pass.set_bind_group(0, &c.key[self.cur], &[]);
-                    pass.dispatch_workgroups(c.envs as u32, 1, 1);
+                    let [x, y, z] = (BELIEF_KEY.grid)(&c.params);
+                    pass.dispatch_workgroups(x, y, z);
                 }
             }
         }
@@ -584,7 +594,6 @@ impl Backend for GpuBackend {
         }
         self.host_u32 = flags;
         self.write_params();
-        let blocks = self.game.joint_states.div_ceil(BLOCK as usize) as u32;
         let next = 1 - self.cur;
         let want_q = q_next.is_some();
         let mut enc = self.gpu.device.create_command_encoder(&Default::default());
@@ -594,14 +603,17 @@ impl Backend for GpuBackend {
             for c in &self.chunks {
                 pass.set_pipeline(&self.kernels.predict.pipelines[0]);
                 pass.set_bind_group(0, &c.predict[self.cur], &[]);
-                pass.dispatch_workgroups(blocks, c.envs as u32, 1);
+                let [x, y, z] = (BELIEF_PREDICT.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
                 pass.set_pipeline(&self.kernels.normalise.pipelines[0]);
                 pass.set_bind_group(0, &c.normalise[self.cur], &[]);
-                pass.dispatch_workgroups(c.envs as u32, 1, 1);
+                let [x, y, z] = (BELIEF_NORMALISE.grid)(&c.params);
+                pass.dispatch_workgroups(x, y, z);
                 if want_q {
                     pass.set_pipeline(&self.kernels.q.pipelines[0]);
                     pass.set_bind_group(0, &c.q_of[next], &[]);
-                    pass.dispatch_workgroups(c.envs as u32, 1, 1);
+                    let [x, y, z] = (Q_VALUES.grid)(&c.params);
+                    pass.dispatch_workgroups(x, y, z);
                 }
             }
         }

@@ -9,7 +9,9 @@
 pub mod backend;
 
 use crate::error::{Error, Result};
-use crate::kernels::layout::wgsl_constants;
+use crate::kernels::layout::{Params, VG_BLOCK, wgsl_constants};
+
+pub mod harness;
 
 /// How a binding is declared in WGSL.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -26,6 +28,21 @@ pub struct KernelSpec {
     pub entry_points: &'static [&'static str],
     /// `bindings[i]` is `@group(0) @binding(i)`.
     pub bindings: &'static [Access],
+    /// Workgroups to dispatch for one chunk.
+    pub grid: fn(&Params) -> [u32; 3],
+}
+
+fn per_state_and_env(p: &Params) -> [u32; 3] {
+    [p.blocks, p.envs, 1]
+}
+fn per_env(p: &Params) -> [u32; 3] {
+    [p.envs, 1, 1]
+}
+fn per_state(p: &Params) -> [u32; 3] {
+    [p.blocks, 1, 1]
+}
+fn per_env_block(p: &Params) -> [u32; 3] {
+    [p.envs.div_ceil(VG_BLOCK), 1, 1]
 }
 
 use Access::{Read as R, ReadWrite as W, Uniform as U};
@@ -36,6 +53,7 @@ pub const BELIEF_PREDICT: KernelSpec = KernelSpec {
     dynamics: true,
     entry_points: &["main"],
     bindings: &[U, R, R, R, R, R, R, R, R, W, W],
+    grid: per_state_and_env,
 };
 pub const BELIEF_NORMALISE: KernelSpec = KernelSpec {
     name: "belief_normalise",
@@ -43,6 +61,7 @@ pub const BELIEF_NORMALISE: KernelSpec = KernelSpec {
     dynamics: true,
     entry_points: &["main"],
     bindings: &[U, R, R, R, R, R, R, R, R, W, R, W],
+    grid: per_env,
 };
 pub const Q_VALUES: KernelSpec = KernelSpec {
     name: "q_values",
@@ -50,6 +69,7 @@ pub const Q_VALUES: KernelSpec = KernelSpec {
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, R, W],
+    grid: per_env,
 };
 pub const VIRTUAL_GAME: KernelSpec = KernelSpec {
     name: "virtual_game",
@@ -57,6 +77,7 @@ pub const VIRTUAL_GAME: KernelSpec = KernelSpec {
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, W],
+    grid: per_env_block,
 };
 pub const BELIEF_KEY: KernelSpec = KernelSpec {
     name: "belief_key",
@@ -64,6 +85,7 @@ pub const BELIEF_KEY: KernelSpec = KernelSpec {
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, W],
+    grid: per_env,
 };
 pub const BELIEF_RESET: KernelSpec = KernelSpec {
     name: "belief_reset",
@@ -71,6 +93,7 @@ pub const BELIEF_RESET: KernelSpec = KernelSpec {
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, R, W],
+    grid: per_state_and_env,
 };
 pub const THETA_UPDATE: KernelSpec = KernelSpec {
     name: "theta_update",
@@ -78,6 +101,7 @@ pub const THETA_UPDATE: KernelSpec = KernelSpec {
     dynamics: false,
     entry_points: &["accumulate", "apply"],
     bindings: &[U, R, R, R, R, W, W],
+    grid: per_state,
 };
 
 pub const ALL_KERNELS: [&KernelSpec; 7] = [

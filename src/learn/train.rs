@@ -52,7 +52,14 @@ pub fn train(
         });
     }
     let e = cfg.learn.envs;
-    let mut envs = Envs::new(game.clone(), device.backend(game, e)?, cfg.learn.seed, 0);
+    let mut backend = device.backend(game, e)?;
+    if cfg.learn.theta0 != 0.0 {
+        backend.set_theta(&vec![
+            cfg.learn.theta0 as f32;
+            game.joint_states * game.joint_actions
+        ]);
+    }
+    let mut envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
     let done = vec![false; e];
     let mut rewards = vec![0.0; e];
     let total = cfg.learn.transitions;
