@@ -1,6 +1,7 @@
 //! The `caql` command line. Flags become validated settings before any work; errors from a
 //! person's input come back as `caql::error::Error` and leave with exit status 2.
 
+mod bench;
 mod reproduce;
 mod show;
 
@@ -101,6 +102,19 @@ enum Cmd {
         #[arg(long, value_delimiter = ',')]
         scenarios: Vec<String>,
     },
+    /// Env-steps per second per backend, scenario and number of environments.
+    Bench {
+        #[arg(long, value_delimiter = ',', default_value = "mit")]
+        scenarios: Vec<String>,
+        #[arg(long, value_delimiter = ',', default_value = "1,16,256,4096")]
+        envs: Vec<usize>,
+        /// Measured time per figure.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// Also write the results as JSON here.
+        #[arg(short, long)]
+        out: Option<PathBuf>,
+    },
 }
 
 /// Runs the command; `Err` carries the message and the exit code.
@@ -177,6 +191,20 @@ fn dispatch(cli: &Cli) -> Result<()> {
             out,
             scenarios,
         } => reproduce::reproduce(cli, *quick, out, scenarios),
+        Cmd::Bench {
+            scenarios,
+            envs,
+            seconds,
+            out,
+        } => bench::bench(
+            cli,
+            &bench::BenchArgs {
+                scenarios: scenarios.clone(),
+                envs: envs.clone(),
+                seconds: *seconds,
+                out: out.clone(),
+            },
+        ),
     }
 }
 
@@ -392,7 +420,7 @@ fn import_cmd(cli: &Cli, file: &Path, output: Option<&Path>, verify: bool) -> Re
     Ok(())
 }
 
-fn git_revision() -> String {
+pub(crate) fn git_revision() -> String {
     std::process::Command::new("git")
         .args(["rev-parse", "HEAD"])
         .output()
