@@ -10,6 +10,7 @@
 //! The CPU backend (`belief::sparse`) is the reference; the GPU backend (`gpu::backend`) must
 //! agree with it within a stated tolerance.
 
+use crate::belief::sparse::SparseBelief;
 use crate::history::BeliefKey;
 
 /// How one step's parameter update is formed (SPEC section 4, step 6).
@@ -69,6 +70,10 @@ pub trait Backend: Send {
     /// `filter`. `coeff[e]` is `alpha * delta` (semi-gradient) or `alpha` (soft aggregation,
     /// then `target[e]` is used); environments with `coeff[e] == 0` contribute nothing.
     fn learn(&mut self, form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]);
+    /// Every belief, for a checkpoint (valid between steps).
+    fn save_beliefs(&mut self) -> Vec<SparseBelief>;
+    /// Restores what `save_beliefs` returned.
+    fn load_beliefs(&mut self, beliefs: &[SparseBelief]);
     /// The belief of one environment as (joint state, probability) pairs, for inspection.
     fn belief(&mut self, env: usize) -> Vec<(usize, f64)>;
 }

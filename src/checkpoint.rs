@@ -25,6 +25,10 @@ pub struct Header {
     pub history_capacity: usize,
     pub metric: Metric,
     pub plays: usize,
+    /// Present in a mid-run checkpoint: what `caql train --resume` needs besides theta and
+    /// the history.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resume: Option<crate::learn::train::Snapshot>,
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {

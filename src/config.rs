@@ -85,6 +85,8 @@ pub struct LearnConfig {
     pub delta_scale: f64,
     /// Learning-curve rows every this many transitions.
     pub log_every: u64,
+    /// Transitions between checkpoints (0: only on Ctrl-C).
+    pub checkpoint_every: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -145,6 +147,7 @@ impl Default for Config {
                 delta0: 0.5,
                 delta_scale: 100_000.0,
                 log_every: 10_000,
+                checkpoint_every: 200_000,
             },
             abap: AbapConfig {
                 m: 12,

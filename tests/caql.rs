@@ -938,6 +938,7 @@ mod learning {
             history_capacity: t.history.capacity(),
             metric: Metric::L2,
             plays: t.history.len(),
+            resume: None,
         };
         let bytes = caql::checkpoint::encode(&header, &t.theta, &t.history);
         let (h2, th2, hist2) = caql::checkpoint::decode(&bytes, Path::new("p.bin")).unwrap();
@@ -1693,5 +1694,213 @@ mod gpu_kernels {
                 );
             }
         }
+    }
+}
+
+/// Checkpoints: an interrupted and resumed run ends bit-identical to an uninterrupted one, and
+/// a process killed while writing one leaves the previous one loadable.
+mod resume {
+    use super::*;
+    use caql::config::Method;
+    use caql::learn::train::{self, CurveRow, Trainer};
+    use std::process::Command;
+
+    fn learning_columns(c: &[CurveRow]) -> Vec<(u64, u64, u64, u64, u64)> {
+        c.iter()
+            .map(|r| {
+                (
+                    r.transitions,
+                    r.total_reward.to_bits(),
+                    r.successes,
+                    r.collisions,
+                    r.coordination.to_bits(),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_resumed_run_ends_bit_identical() {
+        let g = game(2, CAMERA);
+        for method in [Method::Caql, Method::NoCoord] {
+            let mut c = Config::default();
+            c.learn.method = method;
+            c.learn.transitions = 3000;
+            c.learn.envs = 5;
+            c.learn.log_every = 250;
+            c.learn.theta0 = 1.0;
+            c.abap.history = 400;
+            let whole = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+            for stop_at in [5, 1205, 2995] {
+                let mut first = Trainer::new(&c, &g, &Device::Cpu).unwrap();
+                first.run(stop_at, &mut |_, _| {}, &|| false);
+                let (theta, snap) = first.snapshot();
+                let header = caql::checkpoint::Header {
+                    scenario: "small".into(),
+                    method: method.name().into(),
+                    joint_states: g.joint_states,
+                    joint_actions: g.joint_actions,
+                    transitions: first.t(),
+                    history_capacity: first.history.capacity(),
+                    metric: first.history.metric(),
+                    plays: first.history.len(),
+                    resume: Some(snap),
+                };
+                let bytes = caql::checkpoint::encode(&header, &theta, &first.history);
+                drop(first);
+                let (h, theta, history) =
+                    caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
+                let mut second =
+                    Trainer::resume(&c, &g, &Device::Cpu, &theta, history, h.resume.unwrap())
+                        .unwrap();
+                second.run(c.learn.transitions, &mut |_, _| {}, &|| false);
+                let resumed = second.finish();
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&resumed.theta),
+                    bits(&whole.theta),
+                    "{method:?} stopped at {stop_at}: theta"
+                );
+                assert_eq!(
+                    learning_columns(&resumed.curve),
+                    learning_columns(&whole.curve),
+                    "{method:?} stopped at {stop_at}: curve"
+                );
+                assert!(
+                    resumed.history.in_order().eq(whole.history.in_order()),
+                    "{method:?} stopped at {stop_at}: history"
+                );
+            }
+        }
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("caql-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn caql_cmd() -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_caql"));
+        c.args(["--quiet", "--backend", "cpu", "--threads", "2"]);
+        c
+    }
+
+    fn wait_for(path: &Path, child: &mut std::process::Child) {
+        let t = std::time::Instant::now();
+        while !path.exists() {
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "training ended before its first checkpoint"
+            );
+            assert!(t.elapsed().as_secs() < 120, "no checkpoint after 120 s");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+
+    #[test]
+    fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
+        let dir = scratch("sigint");
+        let set = [
+            "--set",
+            "learn.method=\"caql\"",
+            "--set",
+            "learn.transitions=40000",
+            "--set",
+            "learn.checkpoint_every=4000",
+            "--set",
+            "abap.history=2000",
+        ];
+        let whole = dir.join("whole");
+        let st = caql_cmd()
+            .args(["train", "configs/isr.toml"])
+            .args(set)
+            .arg("-o")
+            .arg(&whole)
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let cut = dir.join("cut");
+        let mut child = caql_cmd()
+            .args(["train", "configs/isr.toml"])
+            .args(set)
+            .arg("-o")
+            .arg(&cut)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        wait_for(&cut.join("checkpoint.bin"), &mut child);
+        let ok = Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(ok.success());
+        let out = child.wait_with_output().unwrap();
+        let msg = String::from_utf8_lossy(&out.stderr);
+        if out.status.code() == Some(130) {
+            assert!(msg.contains("--resume"), "{msg}");
+            let st = caql_cmd()
+                .args(["train", "--resume"])
+                .arg(&cut)
+                .status()
+                .unwrap();
+            assert!(st.success());
+        } else {
+            // The signal came after the last step: the run finished normally.
+            assert!(out.status.success(), "{msg}");
+        }
+        let a = std::fs::read(whole.join("params.bin")).unwrap();
+        let b = std::fs::read(cut.join("params.bin")).unwrap();
+        assert!(a == b, "params.bin differs after resuming");
+        let cols = |p: &Path| -> Vec<String> {
+            std::fs::read_to_string(p)
+                .unwrap()
+                .lines()
+                .map(|l| {
+                    let f: Vec<&str> = l.split(',').collect();
+                    format!("{} {} {} {} {}", f[0], f[1], f[2], f[3], f[8])
+                })
+                .collect()
+        };
+        assert_eq!(cols(&whole.join("curve.csv")), cols(&cut.join("curve.csv")));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_kill_during_a_checkpoint_write_leaves_the_previous_one() {
+        let dir = scratch("kill");
+        let run = dir.join("run");
+        // A checkpoint of about 2 MB after every step: most kills land in or near a write.
+        let mut loaded = 0;
+        for delay_ms in [150u64, 230, 310, 470, 610] {
+            let _ = std::fs::remove_dir_all(&run);
+            let mut child = caql_cmd()
+                .args([
+                    "train",
+                    "configs/isr.toml",
+                    "--set",
+                    "learn.method=\"no-coord\"",
+                    "--set",
+                    "learn.transitions=100000000",
+                    "--set",
+                    "learn.checkpoint_every=8",
+                ])
+                .arg("-o")
+                .arg(&run)
+                .spawn()
+                .unwrap();
+            wait_for(&run.join("checkpoint.bin"), &mut child);
+            std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+            child.kill().unwrap();
+            child.wait().unwrap();
+            let (h, theta, _) = caql::checkpoint::read(&run.join("checkpoint.bin"))
+                .unwrap_or_else(|e| panic!("after a kill at {delay_ms} ms: {e}"));
+            assert_eq!(theta.len(), h.joint_states * h.joint_actions);
+            assert!(h.resume.is_some());
+            loaded += 1;
+        }
+        assert_eq!(loaded, 5);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -15,7 +15,7 @@ use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SparseBelief {
     /// The initial belief (then `idx` and `p` are empty).
     pub initial: bool,
@@ -423,6 +423,14 @@ impl Backend for CpuBackend {
             }
         }
         self.theta = theta;
+    }
+
+    fn save_beliefs(&mut self) -> Vec<SparseBelief> {
+        self.beliefs.clone()
+    }
+
+    fn load_beliefs(&mut self, beliefs: &[SparseBelief]) {
+        self.set_beliefs(beliefs.to_vec());
     }
 
     fn belief(&mut self, env: usize) -> Vec<(usize, f64)> {

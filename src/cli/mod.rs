@@ -75,9 +75,13 @@ enum Cmd {
         #[arg(long)]
         verify: bool,
     },
-    /// Learn from a config and write a run folder.
+    /// Learn from a config and write a run folder (checkpoints on the way and on Ctrl-C).
     Train {
-        config: PathBuf,
+        /// The config (not with --resume, which reads the run folder's own).
+        config: Option<PathBuf>,
+        /// Go on from the run folder's checkpoint, ending as an uninterrupted run would.
+        #[arg(long)]
+        resume: Option<PathBuf>,
         /// Override a config key, e.g. --set learn.seed=3 (repeatable).
         #[arg(long = "set")]
         set: Vec<String>,
@@ -130,6 +134,8 @@ pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
     dispatch(&cli).map_err(|e| {
         let code = if e.downcast_ref::<Error>().is_some() || e.downcast_ref::<Usage>().is_some() {
             2
+        } else if e.downcast_ref::<Interrupted>().is_some() {
+            130
         } else {
             1
         };
@@ -172,8 +178,33 @@ fn dispatch(cli: &Cli) -> Result<()> {
             output,
             verify,
         } => import_cmd(cli, file, output.as_deref(), *verify),
-        Cmd::Train { config, set, out } => {
-            let cfg = Config::load(Some(config), set)?;
+        Cmd::Train {
+            config,
+            resume,
+            set,
+            out,
+        } => {
+            let config = match (config, resume) {
+                (Some(c), None) => c.clone(),
+                (None, Some(r)) => {
+                    if out.is_some() {
+                        return Err(Usage(
+                            "--resume continues in its own folder; drop --out".into(),
+                        )
+                        .into());
+                    }
+                    let cfg = Config::load(Some(&r.join("config.toml")), set)?;
+                    train_run(cli, &cfg, r, false, true)?;
+                    return Ok(());
+                }
+                (Some(_), Some(_)) => {
+                    return Err(Usage("give a config or --resume <run>, not both".into()).into());
+                }
+                (None, None) => {
+                    return Err(Usage("give a config, or --resume <run>".into()).into());
+                }
+            };
+            let cfg = Config::load(Some(&config), set)?;
             let dir = out.clone().unwrap_or_else(|| {
                 PathBuf::from(format!(
                     "runs/{}-{}-s{}",
@@ -182,7 +213,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
                     cfg.learn.seed
                 ))
             });
-            train_run(cli, &cfg, &dir, false)?;
+            train_run(cli, &cfg, &dir, false, false)?;
             Ok(())
         }
         Cmd::Eval { run, set } => eval_run(cli, run, set),
@@ -431,16 +462,64 @@ pub(crate) fn git_revision() -> String {
 }
 
 /// Trains and writes the run folder: config.toml, run.json, curve.csv, curve.jsonl, params.bin.
-/// With `silent`, no bar and no summary line (a caller reports instead).
+/// Set by Ctrl-C (SIGINT or SIGTERM): training checkpoints and stops between steps.
+static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+fn watch_interrupts() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+    });
+}
+
+/// Training stopped by Ctrl-C after a checkpoint (exit status 130).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct Interrupted(String);
+
+/// Trains and writes the run folder: config.toml and run.json first, checkpoint.bin every
+/// `learn.checkpoint_every` transitions and on Ctrl-C, then curve.csv, curve.jsonl and
+/// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no bar
+/// and no summary line (a caller reports instead).
 pub(crate) fn train_run(
     cli: &Cli,
     cfg: &Config,
     dir: &Path,
     silent: bool,
+    resume: bool,
 ) -> Result<train::Trained> {
     let game = game_of(cfg)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let started = std::time::Instant::now();
+    let device = device(cli)?;
+    let ck_path = dir.join("checkpoint.bin");
+    if cfg.learn.method == Method::Qmdp {
+        let trained = train::train(cfg, &game, device, &mut |_, _| {})?;
+        write_run(cfg, &game, &trained, dir, started.elapsed().as_secs_f64())?;
+        return Ok(trained);
+    }
+    let mut trainer = if resume {
+        let (header, theta, history) = checkpoint::read(&ck_path)?;
+        let snap = header.resume.ok_or_else(|| {
+            Error::invalid(ck_path.display().to_string(), "holds no resume state")
+        })?;
+        if header.joint_states != game.joint_states
+            || header.joint_actions != game.joint_actions
+            || header.method != cfg.learn.method.name()
+        {
+            return Err(Error::invalid(
+                ck_path.display().to_string(),
+                "was written for another game or method than the run's config",
+            )
+            .into());
+        }
+        train::Trainer::resume(cfg, &game, device, &theta, history, snap)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", ck_path.display()))?
+    } else {
+        let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
+        w("config.toml", cfg.to_toml().as_bytes())?;
+        train::Trainer::new(cfg, &game, device)?
+    };
     let pb = if silent {
         ProgressBar::hidden()
     } else {
@@ -450,11 +529,41 @@ pub(crate) fn train_run(
             &format!("train {}", cfg.learn.method.name()),
         )
     };
-    let device = device(cli)?;
-    let trained = train::train(cfg, &game, device, &mut |d, _| pb.set_position(d))?;
+    watch_interrupts();
+    let total = cfg.learn.transitions;
+    let every = cfg.learn.checkpoint_every;
+    let stop = || INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst);
+    while trainer.t() < total {
+        let next = if every == 0 {
+            total
+        } else {
+            (trainer.t() / every + 1) * every
+        };
+        trainer.run(next, &mut |d, _| pb.set_position(d), &stop);
+        if stop() || trainer.t() < total {
+            let (theta, snap) = trainer.snapshot();
+            let header = header_of(cfg, &game, &trainer.history, trainer.t(), Some(snap));
+            checkpoint::write_atomic(
+                &ck_path,
+                &checkpoint::encode(&header, &theta, &trainer.history),
+            )?;
+            write_curve(dir, &trainer.curve)?;
+        }
+        if stop() {
+            pb.finish_and_clear();
+            return Err(Interrupted(format!(
+                "interrupted after {} transitions; checkpoint written; go on with: caql train --resume {}",
+                trainer.t(),
+                dir.display()
+            ))
+            .into());
+        }
+    }
+    let trained = trainer.finish();
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     write_run(cfg, &game, &trained, dir, wall)?;
+    let _ = std::fs::remove_file(&ck_path);
     if silent {
     } else if cli.json {
         println!(
@@ -476,6 +585,39 @@ pub(crate) fn train_run(
     Ok(trained)
 }
 
+fn header_of(
+    cfg: &Config,
+    game: &TeamGame,
+    history: &caql::history::History,
+    transitions: u64,
+    resume: Option<train::Snapshot>,
+) -> checkpoint::Header {
+    checkpoint::Header {
+        scenario: cfg.game.scenario.clone(),
+        method: cfg.learn.method.name().into(),
+        joint_states: game.joint_states,
+        joint_actions: game.joint_actions,
+        transitions,
+        history_capacity: history.capacity(),
+        metric: history.metric(),
+        plays: history.len(),
+        resume,
+    }
+}
+
+fn write_curve(dir: &Path, curve: &[train::CurveRow]) -> Result<()> {
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    let mut jsonl = String::new();
+    for r in curve {
+        csv.serialize(r)?;
+        jsonl.push_str(&serde_json::to_string(r)?);
+        jsonl.push('\n');
+    }
+    checkpoint::write_atomic(&dir.join("curve.csv"), &csv.into_inner().context("csv")?)?;
+    checkpoint::write_atomic(&dir.join("curve.jsonl"), jsonl.as_bytes())?;
+    Ok(())
+}
+
 fn write_run(
     cfg: &Config,
     game: &TeamGame,
@@ -490,25 +632,8 @@ fn write_run(
         "git_revision": git_revision(), "transitions": trained.transitions, "wall_s": wall, "caql_version": env!("CARGO_PKG_VERSION"),
     });
     w("run.json", serde_json::to_string_pretty(&meta)?.as_bytes())?;
-    let mut csv = csv::Writer::from_writer(Vec::new());
-    let mut jsonl = String::new();
-    for r in &trained.curve {
-        csv.serialize(r)?;
-        jsonl.push_str(&serde_json::to_string(r)?);
-        jsonl.push('\n');
-    }
-    w("curve.csv", &csv.into_inner().context("csv")?)?;
-    w("curve.jsonl", jsonl.as_bytes())?;
-    let header = checkpoint::Header {
-        scenario: cfg.game.scenario.clone(),
-        method: cfg.learn.method.name().into(),
-        joint_states: game.joint_states,
-        joint_actions: game.joint_actions,
-        transitions: trained.transitions,
-        history_capacity: trained.history.capacity(),
-        metric: trained.history.metric(),
-        plays: trained.history.len(),
-    };
+    write_curve(dir, &trained.curve)?;
+    let header = header_of(cfg, game, &trained.history, trained.transitions, None);
     w(
         "params.bin",
         &checkpoint::encode(&header, &trained.theta, &trained.history),

@@ -53,7 +53,7 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
             let game = game_of(&cfg)?;
             let t0 = std::time::Instant::now();
             let run_dir = out.join("runs").join(format!("{id}-{}", method.name()));
-            let trained = train_run(cli, &cfg, &run_dir, true)?;
+            let trained = train_run(cli, &cfg, &run_dir, true, false)?;
             let train_s = t0.elapsed().as_secs_f64();
             let stats = eval_stats(
                 cli,

@@ -15,6 +15,7 @@ use super::{
     THETA_UPDATE, VIRTUAL_GAME,
 };
 use crate::backend::{Backend, FilterReport, UpdateForm};
+use crate::belief::sparse::SparseBelief;
 use crate::error::{Error, Result};
 use crate::history::BeliefKey;
 use crate::kernels::layout::{KEY_LEN, KeyEntry, NONE, Params, Tables};
@@ -666,6 +667,59 @@ impl Backend for GpuBackend {
             };
         }
         self.pending_learn = Some(form);
+    }
+
+    fn save_beliefs(&mut self) -> Vec<SparseBelief> {
+        self.flush();
+        let j = self.game.joint_states;
+        let mut out = Vec::with_capacity(self.envs_total());
+        for c in &self.chunks {
+            let read = staging(&self.gpu.device, "beliefs_read", c.envs * j * 4);
+            let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+            enc.copy_buffer_to_buffer(&c.beliefs[self.cur], 0, &read, 0, None);
+            self.gpu.queue.submit([enc.finish()]);
+            self.read_back(&[&read], |_, bytes| {
+                let b: &[f32] = bytemuck::cast_slice(bytes);
+                for e in 0..c.envs {
+                    let (idx, p): (Vec<u32>, Vec<f32>) = b[e * j..(e + 1) * j]
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, p)| **p != 0.0)
+                        .map(|(x, &p)| (x as u32, p))
+                        .unzip();
+                    out.push(SparseBelief {
+                        initial: false,
+                        idx,
+                        p,
+                    });
+                }
+            });
+        }
+        out
+    }
+
+    fn load_beliefs(&mut self, beliefs: &[SparseBelief]) {
+        assert_eq!(beliefs.len(), self.envs_total());
+        self.flush();
+        let j = self.game.joint_states;
+        for c in &self.chunks {
+            let mut dense = vec![0.0f32; c.envs * j];
+            for e in 0..c.envs {
+                let b = &beliefs[c.first + e];
+                for (&x, &p) in b.idx.iter().zip(&b.p) {
+                    dense[e * j + x as usize] = p;
+                }
+            }
+            self.gpu
+                .queue
+                .write_buffer(&c.beliefs[self.cur], 0, bytemuck::cast_slice(&dense));
+        }
+        for (e, b) in beliefs.iter().enumerate() {
+            if b.initial {
+                self.pending_reset[e] = 1;
+                self.any_reset = true;
+            }
+        }
     }
 
     fn belief(&mut self, env: usize) -> Vec<(usize, f64)> {

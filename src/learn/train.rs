@@ -2,10 +2,12 @@
 
 use super::run::Envs;
 use crate::backend::Device;
+use crate::belief::sparse::SparseBelief;
 use crate::config::{Config, Method};
 use crate::error::Result;
 use crate::history::History;
 use crate::model::team::{COLLISION_REWARD, GOAL_REWARD, TeamGame};
+use crate::rng::{Stream, StreamState};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -32,6 +34,200 @@ pub struct Trained {
     pub transitions: u64,
 }
 
+/// The running totals of a learning run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Totals {
+    pub t: u64,
+    pub reward: f64,
+    pub goals: u64,
+    pub collisions: u64,
+    pub window_steps: u64,
+    pub window_coord: u64,
+    pub next_log: u64,
+}
+
+/// Everything besides theta and the history that a run needs to go on exactly where it
+/// stopped: totals, the curve so far, the true states, every random stream, the beliefs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    pub totals: Totals,
+    pub curve: Vec<CurveRow>,
+    pub states: Vec<usize>,
+    pub env_rng: Vec<StreamState>,
+    pub agent_rng: Vec<Vec<StreamState>>,
+    pub beliefs: Vec<SparseBelief>,
+}
+
+/// A learning run that can stop between steps, be saved, and go on.
+pub struct Trainer<'a> {
+    cfg: &'a Config,
+    envs: Envs,
+    pub history: History,
+    totals: Totals,
+    pub curve: Vec<CurveRow>,
+    clock: std::time::Instant,
+    clock_t: u64,
+    done: Vec<bool>,
+    rewards: Vec<f64>,
+}
+
+impl<'a> Trainer<'a> {
+    pub fn new(cfg: &'a Config, game: &Arc<TeamGame>, device: &Device) -> Result<Trainer<'a>> {
+        let e = cfg.learn.envs;
+        let mut backend = device.backend(game, e)?;
+        if cfg.learn.theta0 != 0.0 {
+            backend.set_theta(&vec![
+                cfg.learn.theta0 as f32;
+                game.joint_states * game.joint_actions
+            ]);
+        }
+        Ok(Trainer {
+            envs: Envs::new(game.clone(), backend, cfg.learn.seed, 0),
+            history: History::new(cfg.abap.history, cfg.abap.metric),
+            totals: Totals {
+                t: 0,
+                reward: 0.0,
+                goals: 0,
+                collisions: 0,
+                window_steps: 0,
+                window_coord: 0,
+                next_log: cfg.learn.log_every,
+            },
+            curve: Vec::new(),
+            clock: std::time::Instant::now(),
+            clock_t: 0,
+            done: vec![false; e],
+            rewards: vec![0.0; e],
+            cfg,
+        })
+    }
+
+    /// Goes on from a checkpoint's theta, history and snapshot.
+    pub fn resume(
+        cfg: &'a Config,
+        game: &Arc<TeamGame>,
+        device: &Device,
+        theta: &[f32],
+        history: History,
+        snap: Snapshot,
+    ) -> Result<Trainer<'a>> {
+        let mut tr = Trainer::new(cfg, game, device)?;
+        let e = cfg.learn.envs;
+        let n = game.robots;
+        let fits = snap.states.len() == e
+            && snap.env_rng.len() == e
+            && snap.beliefs.len() == e
+            && snap.agent_rng.iter().all(|a| a.len() == n)
+            && snap.agent_rng.len() == e
+            && snap.states.iter().all(|&x| x < game.joint_states)
+            && snap.beliefs.iter().all(|b| {
+                b.idx.len() == b.p.len() && b.idx.iter().all(|&x| (x as usize) < game.joint_states)
+            });
+        if !fits {
+            return Err(crate::error::Error::invalid(
+                "checkpoint",
+                format!("its saved state does not fit {e} environments of this game"),
+            ));
+        }
+        tr.envs.backend.set_theta(theta);
+        tr.envs.backend.load_beliefs(&snap.beliefs);
+        tr.envs.states = snap.states;
+        tr.envs.env_rng = snap.env_rng.iter().map(Stream::restore).collect();
+        tr.envs.agent_rng = snap
+            .agent_rng
+            .iter()
+            .map(|a| a.iter().map(Stream::restore).collect())
+            .collect();
+        tr.history = history;
+        tr.totals = snap.totals;
+        tr.curve = snap.curve;
+        tr.clock_t = tr.totals.t;
+        Ok(tr)
+    }
+
+    pub fn t(&self) -> u64 {
+        self.totals.t
+    }
+
+    /// Steps until `until` transitions or until `stop()` says so (checked between steps).
+    pub fn run(&mut self, until: u64, progress: &mut dyn FnMut(u64, u64), stop: &dyn Fn() -> bool) {
+        let cfg = self.cfg;
+        let e = cfg.learn.envs as u64;
+        let total = cfg.learn.transitions;
+        let until = until.min(total);
+        let method = cfg.learn.method;
+        while self.totals.t < until && !stop() {
+            let tt = &mut self.totals;
+            let delta = cfg.delta(tt.t);
+            let s = self.envs.step(
+                cfg,
+                method,
+                &mut self.history,
+                tt.t,
+                true,
+                delta,
+                &self.done,
+                &mut self.rewards,
+            );
+            tt.t += e;
+            tt.reward += s.reward;
+            tt.goals += s.goals;
+            tt.collisions += s.collisions;
+            tt.window_steps += e;
+            tt.window_coord += s.coordinated;
+            if tt.t >= tt.next_log || tt.t >= total {
+                let secs = self.clock.elapsed().as_secs_f64().max(1e-9);
+                self.curve.push(CurveRow {
+                    transitions: tt.t,
+                    total_reward: tt.reward,
+                    successes: tt.goals,
+                    collisions: tt.collisions,
+                    env_steps_per_s: (tt.t - self.clock_t) as f64 / secs,
+                    delta,
+                    epsilon: cfg.epsilon(tt.t),
+                    tau: cfg.tau(tt.t),
+                    coordination: tt.window_coord as f64 / tt.window_steps.max(1) as f64,
+                });
+                (tt.window_steps, tt.window_coord) = (0, 0);
+                self.clock = std::time::Instant::now();
+                self.clock_t = tt.t;
+                while tt.next_log <= tt.t {
+                    tt.next_log += cfg.learn.log_every;
+                }
+            }
+            progress(tt.t.min(total), total);
+        }
+    }
+
+    /// theta and the saved state, between steps.
+    pub fn snapshot(&mut self) -> (Vec<f32>, Snapshot) {
+        let seed = self.cfg.learn.seed;
+        let snap = Snapshot {
+            totals: self.totals,
+            curve: self.curve.clone(),
+            states: self.envs.states.clone(),
+            env_rng: self.envs.env_rng.iter().map(|r| r.state(seed)).collect(),
+            agent_rng: self
+                .envs
+                .agent_rng
+                .iter()
+                .map(|a| a.iter().map(|r| r.state(seed)).collect())
+                .collect(),
+            beliefs: self.envs.backend.save_beliefs(),
+        };
+        (self.envs.backend.theta(), snap)
+    }
+
+    pub fn finish(mut self) -> Trained {
+        Trained {
+            theta: self.envs.backend.theta(),
+            history: self.history,
+            curve: self.curve,
+            transitions: self.totals.t,
+        }
+    }
+}
+
 /// Learns `cfg.learn.transitions` transitions with `cfg.learn.envs` environments.
 /// `progress(done, total)` is called after every step.
 pub fn train(
@@ -40,80 +236,17 @@ pub fn train(
     device: &Device,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Trained> {
-    let method = cfg.learn.method;
-    let mut history = History::new(cfg.abap.history, cfg.abap.metric);
-    let mut curve = Vec::new();
-    if method == Method::Qmdp {
+    if cfg.learn.method == Method::Qmdp {
         return Ok(Trained {
             theta: qmdp(game),
-            history,
-            curve,
+            history: History::new(cfg.abap.history, cfg.abap.metric),
+            curve: Vec::new(),
             transitions: 0,
         });
     }
-    let e = cfg.learn.envs;
-    let mut backend = device.backend(game, e)?;
-    if cfg.learn.theta0 != 0.0 {
-        backend.set_theta(&vec![
-            cfg.learn.theta0 as f32;
-            game.joint_states * game.joint_actions
-        ]);
-    }
-    let mut envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
-    let done = vec![false; e];
-    let mut rewards = vec![0.0; e];
-    let total = cfg.learn.transitions;
-    let (mut t, mut reward, mut goals, mut collisions) = (0u64, 0.0, 0u64, 0u64);
-    let (mut window_steps, mut window_coord) = (0u64, 0u64);
-    let mut next_log = cfg.learn.log_every;
-    let mut clock = std::time::Instant::now();
-    let mut clock_t = 0u64;
-    while t < total {
-        let delta = cfg.delta(t);
-        let s = envs.step(
-            cfg,
-            method,
-            &mut history,
-            t,
-            true,
-            delta,
-            &done,
-            &mut rewards,
-        );
-        t += e as u64;
-        reward += s.reward;
-        goals += s.goals;
-        collisions += s.collisions;
-        window_steps += e as u64;
-        window_coord += s.coordinated;
-        if t >= next_log || t >= total {
-            let secs = clock.elapsed().as_secs_f64().max(1e-9);
-            curve.push(CurveRow {
-                transitions: t,
-                total_reward: reward,
-                successes: goals,
-                collisions,
-                env_steps_per_s: (t - clock_t) as f64 / secs,
-                delta,
-                epsilon: cfg.epsilon(t),
-                tau: cfg.tau(t),
-                coordination: window_coord as f64 / window_steps.max(1) as f64,
-            });
-            (window_steps, window_coord) = (0, 0);
-            clock = std::time::Instant::now();
-            clock_t = t;
-            while next_log <= t {
-                next_log += cfg.learn.log_every;
-            }
-        }
-        progress(t.min(total), total);
-    }
-    Ok(Trained {
-        theta: envs.backend.theta(),
-        history,
-        curve,
-        transitions: t,
-    })
+    let mut tr = Trainer::new(cfg, game, device)?;
+    tr.run(cfg.learn.transitions, progress, &|| false);
+    Ok(tr.finish())
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
