@@ -106,6 +106,16 @@ pub struct EvalConfig {
     /// Trials run side by side.
     pub batch: usize,
     pub seed: u64,
+    /// ABAP's history during evaluation: `extend` (the evaluation's plays enter it, as ABAP
+    /// runs online) or `frozen` (read only, so trials are independent).
+    pub history: EvalHistory,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalHistory {
+    Extend,
+    Frozen,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -160,6 +170,7 @@ impl Default for Config {
                 horizon: 250,
                 batch: 250,
                 seed: 1_000_003,
+                history: EvalHistory::Extend,
             },
             memory_limit_bytes: 8 << 30,
         }

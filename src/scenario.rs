@@ -10,6 +10,8 @@ pub struct Scenario {
     /// The name outputs use; stand-ins carry a star.
     pub label: &'static str,
     pub text: &'static str,
+    /// `configs/<id>.toml`: the scenario's run configuration.
+    pub config: &'static str,
     /// The paper's Table I: (CAQL return, success %), (No-Coord return, success %).
     pub paper: ((f64, f64), (f64, f64)),
 }
@@ -19,36 +21,42 @@ pub const SCENARIOS: [Scenario; 6] = [
         id: "isr",
         label: "ISR*",
         text: include_str!("../configs/maps/isr.map"),
+        config: include_str!("../configs/isr.toml"),
         paper: ((9.916, 100.0), (5.976, 100.0)),
     },
     Scenario {
         id: "mit",
         label: "MIT",
         text: include_str!("../configs/maps/mit.map"),
+        config: include_str!("../configs/mit.toml"),
         paper: ((6.963, 100.0), (3.992, 100.0)),
     },
     Scenario {
         id: "pentagon",
         label: "PENTAGON",
         text: include_str!("../configs/maps/pentagon.map"),
+        config: include_str!("../configs/pentagon.toml"),
         paper: ((9.275, 100.0), (5.036, 100.0)),
     },
     Scenario {
         id: "cit",
         label: "CIT",
         text: include_str!("../configs/maps/cit.map"),
+        config: include_str!("../configs/cit.toml"),
         paper: ((5.900, 100.0), (3.666, 99.90)),
     },
     Scenario {
         id: "suny",
         label: "SUNY",
         text: include_str!("../configs/maps/suny.map"),
+        config: include_str!("../configs/suny.toml"),
         paper: ((1.800, 100.0), (0.090, 94.85)),
     },
     Scenario {
         id: "cmu",
         label: "CMU*",
         text: include_str!("../configs/maps/cmu.map"),
+        config: include_str!("../configs/cmu.toml"),
         paper: ((1.628, 100.0), (0.438, 99.10)),
     },
 ];

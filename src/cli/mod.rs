@@ -2,8 +2,10 @@
 //! person's input come back as `caql::error::Error` and leave with exit status 2.
 
 mod bench;
+mod plot;
 mod reproduce;
 mod show;
+mod sweep;
 
 use anyhow::{Context, Result, bail};
 use caql::backend::{Backend, Device};
@@ -90,10 +92,15 @@ enum Cmd {
         out: Option<PathBuf>,
     },
     /// Evaluate a run folder with the paper's protocol.
+    /// Evaluate a run folder (its params.bin) or any checkpoint file with the paper's protocol.
     Eval {
         run: PathBuf,
         #[arg(long = "set")]
         set: Vec<String>,
+        /// Choose joint actions by another method's rule on the same theta and history
+        /// (e.g. central: what CAQL's theta is worth with coordination for free).
+        #[arg(long, value_parser = ["caql", "no-coord", "greedy", "central", "qmdp"])]
+        method: Option<String>,
     },
     /// Table I and Figure 3: every scenario x every method.
     Reproduce {
@@ -105,6 +112,47 @@ enum Cmd {
         /// Only these scenario ids (default: all six).
         #[arg(long, value_delimiter = ',')]
         scenarios: Vec<String>,
+    },
+    /// Learning curves of runs (mean and band over seeds of each scenario and method).
+    Plot {
+        runs: Vec<PathBuf>,
+        /// Output path without extension: writes .png and .svg.
+        #[arg(short, long, default_value = "curves")]
+        out: PathBuf,
+    },
+    /// Seeds x scenarios x methods: here in parallel, or as a Slurm job array (--slurm).
+    Sweep {
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "isr,mit,pentagon,cit,suny,cmu"
+        )]
+        scenarios: Vec<String>,
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "caql,no-coord,greedy,central,qmdp"
+        )]
+        methods: Vec<String>,
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
+        seeds: Vec<u64>,
+        /// Runs at once on this machine (default: one per two cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        #[arg(long = "set")]
+        set: Vec<String>,
+        #[arg(short, long, default_value = "runs/sweep")]
+        out: PathBuf,
+        /// Write `<out>/sweep.sbatch` (one array task per run) instead of running.
+        #[arg(long)]
+        slurm: bool,
+    },
+    /// Table I from run folders: mean ± std over seeds per scenario and method.
+    Report {
+        runs: Vec<PathBuf>,
+        /// Also write the table as Markdown and JSON next to this path.
+        #[arg(short, long)]
+        out: Option<PathBuf>,
     },
     /// Env-steps per second per backend, scenario and number of environments.
     Bench {
@@ -151,12 +199,12 @@ pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
 /// A mistake in how the command was called (exit status 2).
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
-struct Usage(String);
+pub(crate) struct Usage(pub(crate) String);
 
 /// A check that ran and failed (exit status 1).
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
-struct Failed(String);
+pub(crate) struct Failed(pub(crate) String);
 
 fn dispatch(cli: &Cli) -> Result<()> {
     match &cli.cmd {
@@ -216,12 +264,44 @@ fn dispatch(cli: &Cli) -> Result<()> {
             train_run(cli, &cfg, &dir, false, false)?;
             Ok(())
         }
-        Cmd::Eval { run, set } => eval_run(cli, run, set),
+        Cmd::Eval { run, set, method } => eval_run(cli, run, set, method.as_deref()),
         Cmd::Reproduce {
             quick,
             out,
             scenarios,
         } => reproduce::reproduce(cli, *quick, out, scenarios),
+        Cmd::Sweep {
+            scenarios,
+            methods,
+            seeds,
+            jobs,
+            set,
+            out,
+            slurm,
+        } => sweep::sweep(
+            cli,
+            &sweep::SweepArgs {
+                scenarios: scenarios.clone(),
+                methods: methods.clone(),
+                seeds: seeds.clone(),
+                jobs: *jobs,
+                set: set.clone(),
+                out: out.clone(),
+                slurm: *slurm,
+            },
+        ),
+        Cmd::Report { runs, out } => {
+            if runs.is_empty() {
+                return Err(Usage("give at least one run folder".into()).into());
+            }
+            sweep::report(cli, runs, out.as_deref())
+        }
+        Cmd::Plot { runs, out } => {
+            if runs.is_empty() {
+                return Err(Usage("give at least one run folder".into()).into());
+            }
+            plot::plot(cli, runs, out)
+        }
         Cmd::Bench {
             scenarios,
             envs,
@@ -676,8 +756,13 @@ pub(crate) fn device(cli: &Cli) -> Result<&Device> {
     Ok(cli.device.get_or_init(|| d))
 }
 
-fn eval_run(cli: &Cli, run: &Path, set: &[String]) -> Result<()> {
-    let cfg_path = run.join("config.toml");
+fn eval_run(cli: &Cli, run: &Path, set: &[String], rule: Option<&str>) -> Result<()> {
+    let folder = if run.is_file() {
+        run.parent().unwrap_or(Path::new("."))
+    } else {
+        run
+    };
+    let cfg_path = folder.join("config.toml");
     if !cfg_path.exists() {
         return Err(Error::invalid(
             run.display().to_string(),
@@ -703,7 +788,7 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String]) -> Result<()> {
         )
         .into());
     }
-    let method = Method::parse(&header.method).ok_or_else(|| {
+    let method = Method::parse(rule.unwrap_or(&header.method)).ok_or_else(|| {
         Error::invalid(
             params.display().to_string(),
             format!("unknown method '{}'", header.method),
@@ -718,6 +803,14 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String]) -> Result<()> {
         &history,
         header.transitions,
     )?;
+    // A folder's own evaluation (its method, its config) is kept for `caql report`.
+    if run.is_dir() && rule.is_none_or(|r| r == header.method) && set.is_empty() {
+        let doc = serde_json::json!({"method": method.name(), "trials": cfg.eval.trials, "horizon": cfg.eval.horizon, "stats": s});
+        checkpoint::write_atomic(
+            &run.join("eval.json"),
+            serde_json::to_string_pretty(&doc)?.as_bytes(),
+        )?;
+    }
     if cli.json {
         println!(
             "{}",

@@ -1,23 +1,14 @@
 //! `caql reproduce`: every scenario x every method with the paper's protocol, Table I (ours
 //! beside the paper's) and Figure 3 (total reward during learning, CAQL and No-Coord).
 
+use super::plot::{Series, draw_both};
 use super::{Cli, eval_stats, game_of, train_run};
 use anyhow::Result;
 use caql::config::{Config, Method};
 use caql::error::Error;
 use caql::scenario;
-use plotters::prelude::*;
 use std::fmt::Write as _;
 use std::path::Path;
-
-pub const CONFIGS: [(&str, &str); 6] = [
-    ("isr", include_str!("../../configs/isr.toml")),
-    ("mit", include_str!("../../configs/mit.toml")),
-    ("pentagon", include_str!("../../configs/pentagon.toml")),
-    ("cit", include_str!("../../configs/cit.toml")),
-    ("suny", include_str!("../../configs/suny.toml")),
-    ("cmu", include_str!("../../configs/cmu.toml")),
-];
 
 /// The quick run's size: small enough for a few minutes on 2 cores.
 const QUICK: [&str; 3] = [
@@ -35,11 +26,11 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let started = std::time::Instant::now();
     let mut rows = Vec::new();
-    for (id, text) in CONFIGS {
+    for sc in &scenario::SCENARIOS {
+        let (id, text) = (sc.id, sc.config);
         if !only.is_empty() && !only.iter().any(|o| o == id) {
             continue;
         }
-        let sc = scenario::find(id).unwrap();
         let mut curves = Vec::new();
         let mut results = serde_json::Map::new();
         for method in Method::ALL {
@@ -82,7 +73,15 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
                 curves.push((method, trained.curve.clone()));
             }
         }
-        plot(out, sc.label, id, &curves)?;
+        let series: Vec<Series> = curves
+            .iter()
+            .map(|(m, rows)| Series::single(m.name(), rows))
+            .collect();
+        draw_both(
+            &out.join(format!("fig3-{id}")),
+            &format!("{}: total reward during learning", sc.label),
+            &series,
+        )?;
         rows.push(serde_json::json!({"id": id, "label": sc.label, "results": results, "paper": {"caql": {"return": sc.paper.0.0, "success": sc.paper.0.1}, "no-coord": {"return": sc.paper.1.0, "success": sc.paper.1.1}}}));
     }
     let wall = started.elapsed().as_secs_f64();
@@ -154,94 +153,4 @@ fn table_md(doc: &serde_json::Value) -> String {
         );
     }
     s
-}
-
-type Curves = [(Method, Vec<caql::learn::train::CurveRow>)];
-
-/// Figure 3 for one scenario, as PNG and SVG.
-fn plot(out: &Path, label: &str, id: &str, curves: &Curves) -> Result<()> {
-    let png = out.join(format!("fig3-{id}.png"));
-    let svg = out.join(format!("fig3-{id}.svg"));
-    draw(
-        BitMapBackend::new(&png, (800, 500)).into_drawing_area(),
-        label,
-        curves,
-        false,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
-    draw(
-        SVGBackend::new(&svg, (800, 500)).into_drawing_area(),
-        label,
-        curves,
-        true,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", svg.display()))?;
-    Ok(())
-}
-
-fn draw<DB: DrawingBackend>(
-    area: DrawingArea<DB, plotters::coord::Shift>,
-    label: &str,
-    curves: &Curves,
-    text: bool,
-) -> std::result::Result<(), Box<dyn std::error::Error + 'static>>
-where
-    DB::ErrorType: 'static,
-{
-    area.fill(&WHITE)?;
-    let xmax = curves
-        .iter()
-        .flat_map(|c| c.1.iter().map(|r| r.transitions))
-        .max()
-        .unwrap_or(1)
-        .max(1) as f64;
-    let ys: Vec<f64> = curves
-        .iter()
-        .flat_map(|c| c.1.iter().map(|r| r.total_reward))
-        .collect();
-    let (ymin, ymax) = (
-        ys.iter().copied().fold(0.0, f64::min),
-        ys.iter().copied().fold(1.0, f64::max),
-    );
-    let mut b = ChartBuilder::on(&area);
-    b.margin(20);
-    if text {
-        b.caption(
-            format!("{label}: total reward during learning"),
-            ("sans-serif", 20),
-        )
-        .x_label_area_size(40)
-        .y_label_area_size(70);
-    }
-    let mut chart = b.build_cartesian_2d(0.0..xmax, ymin..ymax * 1.05 + 1.0)?;
-    let mut mesh = chart.configure_mesh();
-    if text {
-        mesh.x_desc("transitions").y_desc("total reward");
-    } else {
-        mesh.disable_x_mesh()
-            .disable_y_mesh()
-            .x_labels(0)
-            .y_labels(0);
-    }
-    mesh.draw()?;
-    for (method, rows) in curves {
-        let color = if *method == Method::Caql { BLUE } else { RED };
-        let s = chart.draw_series(LineSeries::new(
-            rows.iter().map(|r| (r.transitions as f64, r.total_reward)),
-            color.stroke_width(2),
-        ))?;
-        if text {
-            s.label(method.name())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        }
-    }
-    if text {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
-    }
-    area.present()?;
-    Ok(())
 }

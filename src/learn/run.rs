@@ -4,7 +4,7 @@
 use super::bap::JointSpace;
 use super::policy::{self, Shared};
 use crate::backend::{Backend, UpdateForm};
-use crate::config::{Config, Form, Method};
+use crate::config::{Config, EvalHistory, Form, Method};
 use crate::history::{BeliefKey, History, Play, Scratch};
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
@@ -216,14 +216,14 @@ impl Envs {
                 Form::SoftAggregation => UpdateForm::SoftAggregation,
             };
             self.backend.learn(form, &self.actions, &coeff, &target);
-            if use_history {
-                for e in 0..e_count {
-                    history.push(Play {
-                        key: self.keys[e],
-                        action: self.actions[e],
-                        time: t,
-                    });
-                }
+        }
+        if use_history && (learn || cfg.eval.history == EvalHistory::Extend) {
+            for e in (0..e_count).filter(|&e| !done[e]) {
+                history.push(Play {
+                    key: self.keys[e],
+                    action: self.actions[e],
+                    time: t,
+                });
             }
         }
         let goals: Vec<usize> = (0..e_count).filter(|&e| self.last_goal[e]).collect();

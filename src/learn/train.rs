@@ -291,12 +291,12 @@ pub fn evaluate(
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];
         let mut disc = 1.0;
-        for _ in 0..ev.horizon {
+        for k in 0..ev.horizon {
             let s = envs.step(
                 cfg,
                 method,
                 &mut hist,
-                learnt_t,
+                learnt_t + (first + k) as u64,
                 false,
                 delta,
                 &done,

@@ -1,0 +1,273 @@
+//! `caql sweep` (seeds x scenarios x methods as separate run folders, run here in parallel
+//! or written as a Slurm job array) and `caql report` (Table I over seeds from run folders).
+
+use super::{Cli, Usage, bar};
+use anyhow::Result;
+use caql::config::{Config, Method};
+use caql::error::Error;
+use caql::scenario;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+pub struct SweepArgs {
+    pub scenarios: Vec<String>,
+    pub methods: Vec<String>,
+    pub seeds: Vec<u64>,
+    pub jobs: Option<usize>,
+    pub set: Vec<String>,
+    pub out: PathBuf,
+    pub slurm: bool,
+}
+
+/// One run: its folder and the two command lines (train, then eval) that make it.
+struct Job {
+    dir: PathBuf,
+    train: Vec<String>,
+    eval: Vec<String>,
+}
+
+fn shell_quote(s: &str) -> String {
+    if s.chars()
+        .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
+    for s in &a.scenarios {
+        if scenario::find(s).is_none() {
+            return Err(Error::invalid("--scenarios", format!("unknown scenario '{s}'")).into());
+        }
+    }
+    for m in &a.methods {
+        if Method::parse(m).is_none() {
+            return Err(Error::invalid("--methods", format!("unknown method '{m}'")).into());
+        }
+    }
+    if a.seeds.is_empty() || a.scenarios.is_empty() || a.methods.is_empty() {
+        return Err(Usage("give at least one scenario, method and seed".into()).into());
+    }
+    if a.jobs == Some(0) {
+        return Err(Error::invalid("--jobs", "must be at least 1").into());
+    }
+    // Every run's config must parse before anything starts.
+    let configs = a.out.join("configs");
+    std::fs::create_dir_all(&configs).map_err(|e| Error::io(&configs, e))?;
+    let exe = std::env::current_exe()?.display().to_string();
+    let mut jobs = Vec::new();
+    for s in &a.scenarios {
+        let sc = scenario::find(s).unwrap();
+        let path = configs.join(format!("{s}.toml"));
+        Config::from_text(Some(sc.config), &path.display().to_string(), &a.set)?;
+        caql::checkpoint::write_atomic(&path, sc.config.as_bytes())?;
+        for m in &a.methods {
+            for seed in &a.seeds {
+                let dir = a.out.join(format!("{s}-{m}-s{seed}"));
+                let mut train = vec![
+                    exe.clone(),
+                    "--quiet".into(),
+                    "--backend".into(),
+                    cli.backend.clone(),
+                ];
+                let mut eval = train.clone();
+                train.extend(["train".into(), path.display().to_string()]);
+                for kv in a.set.iter().cloned().chain([
+                    format!("learn.method=\"{m}\""),
+                    format!("learn.seed={seed}"),
+                ]) {
+                    train.extend(["--set".into(), kv]);
+                }
+                train.extend(["-o".into(), dir.display().to_string()]);
+                eval.extend(["eval".into(), dir.display().to_string()]);
+                jobs.push(Job { dir, train, eval });
+            }
+        }
+    }
+    if a.slurm {
+        let line = |v: &[String]| {
+            v.iter()
+                .map(|s| shell_quote(s))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let mut s = String::new();
+        let _ = writeln!(s, "#!/usr/bin/env bash");
+        let _ = writeln!(s, "#SBATCH --job-name=caql-sweep");
+        let _ = writeln!(s, "#SBATCH --array=0-{}", jobs.len() - 1);
+        let _ = writeln!(s, "#SBATCH --cpus-per-task=2");
+        let _ = writeln!(s, "#SBATCH --output={}/slurm-%A_%a.out", a.out.display());
+        let _ = writeln!(s, "set -euo pipefail\nRUNS=(");
+        for j in &jobs {
+            let _ = writeln!(
+                s,
+                "  {}",
+                shell_quote(&format!("{} && {}", line(&j.train), line(&j.eval)))
+            );
+        }
+        let _ = writeln!(s, ")\neval \"${{RUNS[$SLURM_ARRAY_TASK_ID]}}\"");
+        let path = a.out.join("sweep.sbatch");
+        caql::checkpoint::write_atomic(&path, s.as_bytes())?;
+        println!(
+            "wrote {} ({} array tasks); submit with: sbatch {}",
+            path.display(),
+            jobs.len(),
+            path.display()
+        );
+        return Ok(());
+    }
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let parallel = a.jobs.unwrap_or((cores / 2).max(1));
+    let threads = (cores / parallel).max(1).to_string();
+    let pb = bar(cli, jobs.len() as u64, "sweep");
+    let mut failed = Vec::new();
+    for batch in jobs.chunks(parallel) {
+        let handles: Vec<_> = batch
+            .iter()
+            .map(|j| {
+                let (train, eval, dir) = (j.train.clone(), j.eval.clone(), j.dir.clone());
+                let threads = threads.clone();
+                std::thread::spawn(move || -> std::result::Result<(), String> {
+                    for cmd in [train, eval] {
+                        let out = Command::new(&cmd[0])
+                            .args(["--threads", &threads])
+                            .args(&cmd[1..])
+                            .output()
+                            .map_err(|e| format!("{}: {e}", dir.display()))?;
+                        if !out.status.success() {
+                            return Err(format!(
+                                "{}: {}",
+                                dir.display(),
+                                String::from_utf8_lossy(&out.stderr).trim()
+                            ));
+                        }
+                    }
+                    Ok(())
+                })
+            })
+            .collect();
+        for h in handles {
+            if let Err(e) = h.join().expect("sweep worker") {
+                failed.push(e);
+            }
+            pb.inc(1);
+        }
+    }
+    pb.finish_and_clear();
+    if !failed.is_empty() {
+        return Err(super::Failed(format!(
+            "{} of {} runs failed: {}",
+            failed.len(),
+            jobs.len(),
+            failed.join("; ")
+        ))
+        .into());
+    }
+    if !cli.quiet {
+        println!(
+            "{} runs in {}; table: caql report {}/*-s*",
+            jobs.len(),
+            a.out.display(),
+            a.out.display()
+        );
+    }
+    let dirs: Vec<PathBuf> = jobs.into_iter().map(|j| j.dir).collect();
+    report(cli, &dirs, Some(&a.out.join("table1")))
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    Ok(serde_json::from_str(&text)
+        .map_err(|e| Error::invalid(path.display().to_string(), format!("not JSON: {e}")))?)
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0).max(1.0);
+    (m, var.sqrt())
+}
+
+pub fn report(cli: &Cli, runs: &[PathBuf], out: Option<&Path>) -> Result<()> {
+    // (map, method) -> per-seed (return, success)
+    let mut cells: BTreeMap<(String, String), Vec<(f64, f64)>> = BTreeMap::new();
+    for r in runs {
+        let meta = read_json(&r.join("run.json"))?;
+        let ev_path = r.join("eval.json");
+        if !ev_path.exists() {
+            return Err(Error::invalid(
+                r.display().to_string(),
+                "has no eval.json: run `caql eval` on it first",
+            )
+            .into());
+        }
+        let ev = read_json(&ev_path)?;
+        let get = |k: &str| {
+            ev["stats"][k].as_f64().ok_or_else(|| {
+                Error::invalid(ev_path.display().to_string(), format!("no stats.{k}"))
+            })
+        };
+        let key = (
+            meta["map"].as_str().unwrap_or("?").to_string(),
+            meta["method"].as_str().unwrap_or("?").to_string(),
+        );
+        cells
+            .entry(key)
+            .or_default()
+            .push((get("mean_return")?, get("success")?));
+    }
+    let maps: Vec<String> = {
+        let mut v: Vec<String> = cells.keys().map(|k| k.0.clone()).collect();
+        v.dedup();
+        v
+    };
+    let methods: Vec<&str> = Method::ALL
+        .iter()
+        .map(|m| m.name())
+        .filter(|m| cells.keys().any(|k| k.1 == *m))
+        .collect();
+    let mut md = String::new();
+    let _ = writeln!(md, "| Env. | {} |", methods.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(methods.len()));
+    let mut rows = Vec::new();
+    for map in &maps {
+        let mut line = format!("| {map} |");
+        let mut row = serde_json::Map::new();
+        for m in &methods {
+            match cells.get(&(map.clone(), m.to_string())) {
+                Some(v) => {
+                    let (rm, rs) = mean_std(&v.iter().map(|x| x.0).collect::<Vec<_>>());
+                    let (sm, _) = mean_std(&v.iter().map(|x| x.1).collect::<Vec<_>>());
+                    let _ = write!(
+                        line,
+                        " {rm:.3} ± {rs:.3} ({:.2}%, {} seeds) |",
+                        100.0 * sm,
+                        v.len()
+                    );
+                    row.insert(m.to_string(), serde_json::json!({"return_mean": rm, "return_std_over_seeds": rs, "success_mean": sm, "seeds": v.len()}));
+                }
+                None => line.push_str(" - |"),
+            }
+        }
+        let _ = writeln!(md, "{line}");
+        rows.push(serde_json::json!({"map": map, "methods": row}));
+    }
+    let doc = serde_json::json!({"rows": rows});
+    if let Some(o) = out {
+        caql::checkpoint::write_atomic(&o.with_extension("md"), md.as_bytes())?;
+        caql::checkpoint::write_atomic(
+            &o.with_extension("json"),
+            serde_json::to_string_pretty(&doc)?.as_bytes(),
+        )?;
+    }
+    if cli.json {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}
