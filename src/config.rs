@@ -72,7 +72,8 @@ pub struct LearnConfig {
     pub alpha0: f64,
     pub alpha_scale: f64,
     pub alpha_power: f64,
-    /// Every entry of theta at the start (0: the paper's; a positive value is optimism).
+    /// Every entry of theta at the start: optimism (the paper does not say; 0 is pessimistic
+    /// here, since collisions cost and only the goal pays).
     pub theta0: f64,
     /// `eps_t = eps0 / (1 + t / eps_scale)` (GLIE: sums to infinity, tends to 0).
     pub eps0: f64,
@@ -149,7 +150,7 @@ impl Default for Config {
                 alpha0: 0.5,
                 alpha_scale: 200_000.0,
                 alpha_power: 0.6,
-                theta0: 0.0,
+                theta0: 5.0,
                 eps0: 0.3,
                 eps_scale: 200_000.0,
                 tau0: 1.0,
