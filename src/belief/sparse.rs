@@ -11,7 +11,7 @@
 
 use crate::backend::{Backend, FilterReport, UpdateForm};
 use crate::history::{BeliefKey, KEY_LEN};
-use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple};
+use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -130,11 +130,8 @@ impl CpuBackend {
         let lists: Vec<&[(u32, f32)]> = (0..g.robots)
             .map(|i| self.predecessors(y[i], g.action_of(u, i)))
             .collect();
-        if lists.iter().any(|l| l.is_empty()) {
-            return sum;
-        }
-        let mut k = [0usize; MAX_ROBOTS];
-        loop {
+        let lens: Vec<usize> = lists.iter().map(|l| l.len()).collect();
+        for_each_choice(&lens, |k| {
             let mut x = [0usize; MAX_ROBOTS];
             let mut p = 1.0f32;
             for i in 0..g.robots {
@@ -147,19 +144,8 @@ impl CpuBackend {
                     sum += p * bx;
                 }
             }
-            let mut i = 0;
-            loop {
-                if i == g.robots {
-                    return sum;
-                }
-                k[i] += 1;
-                if k[i] < lists[i].len() {
-                    break;
-                }
-                k[i] = 0;
-                i += 1;
-            }
-        }
+        });
+        sum
     }
 
     /// Prediction alone by pushing the support through the kernel (the zero-likelihood fallback).
@@ -200,35 +186,21 @@ impl CpuBackend {
             })
             .collect();
         let mut out: Vec<(u32, f32)> = Vec::new();
-        if cands.iter().all(|c| !c.is_empty()) {
-            let mut k = [0usize; MAX_ROBOTS];
-            'outer: loop {
-                let mut y = [0usize; MAX_ROBOTS];
-                let mut like = 1.0f32;
-                for i in 0..g.robots {
-                    y[i] = cands[i][k[i]].0;
-                    like *= cands[i][k[i]].1;
-                }
-                if g.valid(&y) {
-                    let pr = self.pull(b, &y, u);
-                    if pr != 0.0 {
-                        out.push((g.encode(&y) as u32, like * pr));
-                    }
-                }
-                let mut i = 0;
-                loop {
-                    if i == g.robots {
-                        break 'outer;
-                    }
-                    k[i] += 1;
-                    if k[i] < cands[i].len() {
-                        break;
-                    }
-                    k[i] = 0;
-                    i += 1;
+        let lens: Vec<usize> = cands.iter().map(|c| c.len()).collect();
+        for_each_choice(&lens, |k| {
+            let mut y = [0usize; MAX_ROBOTS];
+            let mut like = 1.0f32;
+            for i in 0..g.robots {
+                y[i] = cands[i][k[i]].0;
+                like *= cands[i][k[i]].1;
+            }
+            if g.valid(&y) {
+                let pr = self.pull(b, &y, u);
+                if pr != 0.0 {
+                    out.push((g.encode(&y) as u32, like * pr));
                 }
             }
-        }
+        });
         let norm: f64 = out.iter().map(|e| e.1 as f64).sum();
         if !(norm > 0.0 && norm.is_finite()) {
             return (self.push_predict(b, u), true);

@@ -31,6 +31,12 @@ pub struct Envs {
     q: Vec<f32>,
     q_next: Vec<f32>,
     mask: Vec<u32>,
+    /// Per-step work space, kept so that a step allocates little.
+    near: Vec<Vec<(u32, u64)>>,
+    in_d: Vec<bool>,
+    skip: Vec<bool>,
+    coeff: Vec<f32>,
+    target: Vec<f32>,
     keys: Vec<BeliefKey>,
     actions: Vec<u32>,
     obs: Vec<u32>,
@@ -57,6 +63,11 @@ impl Envs {
             q: vec![0.0; e * game.joint_actions],
             q_next: vec![0.0; e * game.joint_actions],
             mask: vec![0; e * crate::backend::mask_words(game.joint_actions)],
+            near: vec![Vec::new(); e],
+            in_d: vec![false; game.joint_actions],
+            skip: vec![false; e],
+            coeff: vec![0.0; e],
+            target: vec![0.0; e],
             keys: vec![BeliefKey::default(); e],
             actions: vec![0; e],
             obs: vec![0; e * n],
@@ -105,27 +116,23 @@ impl Envs {
             use_history.then_some(&mut self.keys[..]),
         );
         let words = crate::backend::mask_words(na);
-        let near: Vec<Vec<(u32, u64)>> = if use_history {
+        if use_history {
             let m = cfg.abap.m;
-            self.keys
-                .par_iter()
-                .map_init(Scratch::default, |w, k| {
-                    history
-                        .nearest_in(k, m, w)
-                        .into_iter()
-                        .map(|n| {
-                            let p = history.play(n.slot);
-                            (p.action, p.time)
-                        })
-                        .collect()
-                })
-                .collect()
-        } else {
-            vec![Vec::new(); e_count]
-        };
+            let h = &*history;
+            self.near
+                .par_iter_mut()
+                .zip(self.keys.par_iter())
+                .for_each_init(Scratch::default, |w, (out, k)| {
+                    out.clear();
+                    out.extend(h.nearest_in(k, m, w).into_iter().map(|n| {
+                        let p = h.play(n.slot);
+                        (p.action, p.time)
+                    }));
+                });
+        }
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
         let mut totals = StepTotals::default();
-        let mut in_d = vec![false; na];
+        let in_d = &mut self.in_d;
         for e in 0..e_count {
             if done[e] {
                 continue;
@@ -139,17 +146,17 @@ impl Envs {
                 space: self.space,
                 q,
                 delta,
-                plays: &near[e],
+                plays: &self.near[e],
                 m: cfg.abap.m,
                 k: cfg.abap.k,
             };
-            let u = policy::joint_action(method, &shared, &in_d, explore, &mut self.agent_rng[e]);
+            let u = policy::joint_action(method, &shared, in_d, explore, &mut self.agent_rng[e]);
             self.actions[e] = u;
             totals.coordinated += in_d[u as usize] as u64;
         }
         // The true dynamics and the observations.
         let n = self.game.robots;
-        let mut skip = vec![false; e_count];
+        let skip = &mut self.skip;
         for e in 0..e_count {
             rewards[e] = 0.0;
             self.last_goal[e] = false;
@@ -182,15 +189,16 @@ impl Envs {
             .filter(
                 &self.actions,
                 &self.obs,
-                &skip,
+                skip,
                 learn.then_some(&mut self.q_next[..]),
             )
             .fallbacks as u64;
         if learn {
             let alpha = cfg.alpha(t) as f32;
             let gamma = self.game.gamma as f32;
-            let mut coeff = vec![0.0f32; e_count];
-            let mut target = vec![0.0f32; e_count];
+            let (coeff, target) = (&mut self.coeff, &mut self.target);
+            coeff.fill(0.0);
+            target.fill(0.0);
             for e in 0..e_count {
                 if done[e] {
                     continue;
@@ -215,7 +223,7 @@ impl Envs {
                 Form::SemiGradient => UpdateForm::SemiGradient,
                 Form::SoftAggregation => UpdateForm::SoftAggregation,
             };
-            self.backend.learn(form, &self.actions, &coeff, &target);
+            self.backend.learn(form, &self.actions, coeff, target);
         }
         if use_history && (learn || cfg.eval.history == EvalHistory::Extend) {
             for e in (0..e_count).filter(|&e| !done[e]) {

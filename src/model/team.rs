@@ -33,6 +33,30 @@ pub enum Sensing {
 /// Robot states as a small fixed array (the first `n` entries are used).
 pub type Tuple = [usize; MAX_ROBOTS];
 
+/// Calls `f(k)` for every choice of one entry per robot, `k[i] < lens[i]`, robot 0 varying
+/// fastest; nothing when a list is empty.
+pub fn for_each_choice(lens: &[usize], mut f: impl FnMut(&Tuple)) {
+    if lens.contains(&0) {
+        return;
+    }
+    let mut k = [0usize; MAX_ROBOTS];
+    loop {
+        f(&k);
+        let mut i = 0;
+        loop {
+            if i == lens.len() {
+                return;
+            }
+            k[i] += 1;
+            if k[i] < lens[i] {
+                break;
+            }
+            k[i] = 0;
+            i += 1;
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct TeamGame {
     pub map: Map,
@@ -214,8 +238,8 @@ impl TeamGame {
         let ms: Vec<&Moves> = (0..self.robots)
             .map(|i| self.robot_moves(t[i], self.action_of(u, i)))
             .collect();
-        let mut idx = [0usize; MAX_ROBOTS];
-        loop {
+        let lens: Vec<usize> = ms.iter().map(|m| m.len as usize).collect();
+        for_each_choice(&lens, |idx| {
             let (mut y, mut p, mut place) = (0, 1.0, 1);
             for i in 0..self.robots {
                 y += ms[i].to[idx[i]] as usize * place;
@@ -223,19 +247,7 @@ impl TeamGame {
                 place *= self.s1;
             }
             f(y, p);
-            let mut i = 0;
-            loop {
-                if i == self.robots {
-                    return;
-                }
-                idx[i] += 1;
-                if idx[i] < ms[i].len as usize {
-                    break;
-                }
-                idx[i] = 0;
-                i += 1;
-            }
-        }
+        });
     }
 
     /// Samples one transition: `(next joint state, reward, collided, reached the goal)`.
