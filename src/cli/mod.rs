@@ -559,8 +559,8 @@ pub(crate) struct Interrupted(String);
 
 /// Trains and writes the run folder: config.toml and run.json first, checkpoint.bin every
 /// `learn.checkpoint_every` transitions and on Ctrl-C, then curve.csv, curve.jsonl and
-/// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no bar
-/// and no summary line (a caller reports instead).
+/// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no
+/// summary line (a caller reports instead).
 pub(crate) fn train_run(
     cli: &Cli,
     cfg: &Config,
@@ -600,15 +600,11 @@ pub(crate) fn train_run(
         w("config.toml", cfg.to_toml().as_bytes())?;
         train::Trainer::new(cfg, &game, device)?
     };
-    let pb = if silent {
-        ProgressBar::hidden()
-    } else {
-        bar(
-            cli,
-            cfg.learn.transitions,
-            &format!("train {}", cfg.learn.method.name()),
-        )
-    };
+    let pb = bar(
+        cli,
+        cfg.learn.transitions,
+        &format!("train {}", cfg.learn.method.name()),
+    );
     watch_interrupts();
     let total = cfg.learn.transitions;
     let every = cfg.learn.checkpoint_every;
