@@ -195,7 +195,7 @@ impl GpuBackend {
         }
         let device = &gpu.device;
         let lim = &gpu.limits;
-        let binding_cap = (lim.max_storage_buffer_binding_size as u64).min(lim.max_buffer_size);
+        let binding_cap = lim.max_storage_buffer_binding_size.min(lim.max_buffer_size);
         let (j, na) = (game.joint_states, game.joint_actions);
         let theta_bytes = (j * na * 4) as u64;
         if theta_bytes > binding_cap {

@@ -13,7 +13,7 @@ pub fn import(p: &Pomdp) -> Result<Map, String> {
     let s_count = p.states();
     if p.actions() != 4
         || p.observations() != ONBOARD_SYMBOLS + 1
-        || s_count % 4 != 0
+        || !s_count.is_multiple_of(4)
         || s_count < 12
     {
         return Err(format!(
