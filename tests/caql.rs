@@ -1579,6 +1579,7 @@ mod gpu_kernels {
         g: &TeamGame,
         steps: usize,
         seed: u64,
+        form: UpdateForm,
     ) -> (Vec<f32>, Vec<BeliefKey>) {
         let e = backend.envs();
         let na = g.joint_actions;
@@ -1613,7 +1614,7 @@ mod gpu_kernels {
             trace.extend(&qn);
             let coeff: Vec<f32> = (0..e).map(|i| 0.1 * (i % 3) as f32).collect();
             let target: Vec<f32> = (0..e).map(|i| i as f32).collect();
-            backend.learn(UpdateForm::SemiGradient, &us, &coeff, &target);
+            backend.learn(form, &us, &coeff, &target);
             let done: Vec<usize> = (0..e).filter(|&i| skip[i] || i % 11 == 0).collect();
             for &i in &done {
                 xs[i] = g.start_state();
@@ -1630,8 +1631,8 @@ mod gpu_kernels {
         for (g, e) in [(game(2, CAMERA), 65), (game(3, CAMERA), 5)] {
             let mut cpu = CpuBackend::new(g.clone(), e);
             let mut dev = caql::gpu::backend::GpuBackend::new(gpu.clone(), g.clone(), e).unwrap();
-            let (want, want_keys) = drive(&mut cpu, &g, 15, 9);
-            let (got, got_keys) = drive(&mut dev, &g, 15, 9);
+            let (want, want_keys) = drive(&mut cpu, &g, 15, 9, UpdateForm::SemiGradient);
+            let (got, got_keys) = drive(&mut dev, &g, 15, 9, UpdateForm::SemiGradient);
             close(
                 &format!("{} robots, E={e}: trace", g.robots),
                 &got,
@@ -1655,6 +1656,24 @@ mod gpu_kernels {
                     g.robots
                 );
             }
+        }
+    }
+
+    /// Environments split over several chunks (as when beliefs pass a binding limit): the same
+    /// answers, for both update forms (soft aggregation reads theta before any chunk's update).
+    #[test]
+    fn a_gpu_backend_split_into_chunks_steps_like_the_cpu_backend() {
+        let Some(gpu) = device() else { return };
+        let g = game(2, CAMERA);
+        for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
+            let mut cpu = CpuBackend::new(g.clone(), 37);
+            let mut dev =
+                caql::gpu::backend::GpuBackend::with_chunk_limit(gpu.clone(), g.clone(), 37, 8)
+                    .unwrap();
+            assert!(dev.describe().contains("5 chunks"), "{}", dev.describe());
+            let (want, _) = drive(&mut cpu, &g, 12, 4, form);
+            let (got, _) = drive(&mut dev, &g, 12, 4, form);
+            close(&format!("chunks, {form:?}"), &got, &want, 1e-3, 1e-4);
         }
     }
 

@@ -190,6 +190,16 @@ fn init(device: &wgpu::Device, label: &str, bytes: &[u8]) -> wgpu::Buffer {
 
 impl GpuBackend {
     pub fn new(gpu: Arc<Gpu>, game: Arc<TeamGame>, envs: usize) -> Result<GpuBackend> {
+        GpuBackend::with_chunk_limit(gpu, game, envs, MAX_CHUNK_ENVS)
+    }
+
+    /// `new`, with at most `chunk_limit` environments per chunk (tests split small runs).
+    pub fn with_chunk_limit(
+        gpu: Arc<Gpu>,
+        game: Arc<TeamGame>,
+        envs: usize,
+        chunk_limit: usize,
+    ) -> Result<GpuBackend> {
         if envs == 0 {
             return Err(Error::invalid("learn.envs", "must be at least 1"));
         }
@@ -207,7 +217,9 @@ impl GpuBackend {
             ));
         }
         let belief_bytes = (j * 4) as u64;
-        let per_chunk = ((binding_cap / belief_bytes) as usize).min(MAX_CHUNK_ENVS);
+        let per_chunk = ((binding_cap / belief_bytes) as usize)
+            .min(MAX_CHUNK_ENVS)
+            .min(chunk_limit.max(1));
         if per_chunk == 0 {
             return Err(Error::invalid(
                 "--backend",
