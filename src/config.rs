@@ -86,6 +86,9 @@ pub struct LearnConfig {
     pub delta_scale: f64,
     /// Learning-curve rows every this many transitions.
     pub log_every: u64,
+    /// Steps after which a learning episode without the goal restarts from the start
+    /// configuration (0: only the goal restarts it, as in the paper's text).
+    pub episode_limit: u64,
     /// Transitions between checkpoints (0: only on Ctrl-C).
     pub checkpoint_every: u64,
 }
@@ -159,6 +162,7 @@ impl Default for Config {
                 delta_scale: 100_000.0,
                 log_every: 10_000,
                 checkpoint_every: 200_000,
+                episode_limit: 0,
             },
             abap: AbapConfig {
                 m: 12,

@@ -41,6 +41,8 @@ pub struct Envs {
     actions: Vec<u32>,
     obs: Vec<u32>,
     pub last_goal: Vec<bool>,
+    /// Steps since each environment's last reset (for `learn.episode_limit`).
+    pub episode_steps: Vec<u64>,
 }
 
 impl Envs {
@@ -72,6 +74,7 @@ impl Envs {
             actions: vec![0; e],
             obs: vec![0; e * n],
             last_goal: vec![false; e],
+            episode_steps: vec![0; e],
             game,
             backend,
         }
@@ -88,6 +91,7 @@ impl Envs {
     pub fn reset(&mut self, envs: &[usize]) {
         for &e in envs {
             self.states[e] = self.game.start_state();
+            self.episode_steps[e] = 0;
         }
         self.backend.reset(envs);
     }
@@ -234,9 +238,21 @@ impl Envs {
                 });
             }
         }
-        let goals: Vec<usize> = (0..e_count).filter(|&e| self.last_goal[e]).collect();
-        if !goals.is_empty() {
-            self.reset(&goals);
+        // A goal ends the episode; in learning, so does `learn.episode_limit` steps without one
+        // (a time limit, not a terminal state: that step's target bootstrapped as usual).
+        let limit = if learn { cfg.learn.episode_limit } else { 0 };
+        let mut ends: Vec<usize> = Vec::new();
+        for e in 0..e_count {
+            if done[e] {
+                continue;
+            }
+            self.episode_steps[e] += 1;
+            if self.last_goal[e] || (limit > 0 && self.episode_steps[e] >= limit) {
+                ends.push(e);
+            }
+        }
+        if !ends.is_empty() {
+            self.reset(&ends);
         }
         totals
     }

@@ -56,6 +56,8 @@ pub struct Snapshot {
     pub env_rng: Vec<StreamState>,
     pub agent_rng: Vec<Vec<StreamState>>,
     pub beliefs: Vec<SparseBelief>,
+    #[serde(default)]
+    pub episode_steps: Vec<u64>,
 }
 
 /// A learning run that can stop between steps, be saved, and go on.
@@ -132,6 +134,9 @@ impl<'a> Trainer<'a> {
         tr.envs.backend.set_theta(theta);
         tr.envs.backend.load_beliefs(&snap.beliefs);
         tr.envs.states = snap.states;
+        if snap.episode_steps.len() == e {
+            tr.envs.episode_steps = snap.episode_steps;
+        }
         tr.envs.env_rng = snap.env_rng.iter().map(Stream::restore).collect();
         tr.envs.agent_rng = snap
             .agent_rng
@@ -214,6 +219,7 @@ impl<'a> Trainer<'a> {
                 .map(|a| a.iter().map(|r| r.state(seed)).collect())
                 .collect(),
             beliefs: self.envs.backend.save_beliefs(),
+            episode_steps: self.envs.episode_steps.clone(),
         };
         (self.envs.backend.theta(), snap)
     }
