@@ -232,7 +232,8 @@ fn kernel_rates(g: &Gpu, game: &TeamGame, e: usize) -> Value {
     let zeros_e = vec![0u32; e];
     let obs = vec![0u32; e * n];
     let out = vec![0.0f32; e * j];
-    let part = vec![0.0f32; e * b];
+    // Positive partial sums, so that belief_normalise times its usual path, not the fallback.
+    let part = vec![1.0f32; e * b];
     let theta = vec![0.0f32; j * na];
     let q = vec![0.0f32; e * na];
     let mask = vec![0u32; e * w];
