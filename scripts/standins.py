@@ -63,7 +63,7 @@ def write(path, name, header, corridors, rooms, robots):
 
 if __name__ == "__main__":
     # ISR*: two 9-cell wings joined by a 7-cell hall, rooms off every wing.
-    write("configs/maps/isr.map.in", "ISR*", "", [(0, 0, 0, 8), (8, 0, 8, 8), (1, 4, 7, 4)],
+    write("configs/maps/isr.map.in", "ISR*", "", [(0, 0, 0, 8), (8, 0, 8, 8), (0, 4, 8, 4)],
           [(0, 1, "W"), (0, 3, "W"), (0, 5, "W"), (0, 7, "W"), (8, 1, "E"), (8, 3, "E"), (8, 5, "E"), (8, 7, "E"),
            (2, 4, "N"), (4, 4, "N"), (6, 4, "N"), (2, 4, "S"), (4, 4, "S"), (6, 4, "S"), (0, 0, "N"), (8, 8, "S"), (0, 8, "S"), (8, 0, "N")], [])
     # CMU*: a 3 x 2 block grid of corridors with rooms along the halls.
