@@ -19,6 +19,8 @@ pub struct StepTotals {
     pub collisions: u64,
     pub coordinated: u64,
     pub fallbacks: u64,
+    /// Episodes that ended this step (at the goal, or at `learn.episode_limit`).
+    pub episodes: u64,
 }
 
 pub struct Envs {
@@ -251,6 +253,7 @@ impl Envs {
                 ends.push(e);
             }
         }
+        totals.episodes = ends.len() as u64;
         if !ends.is_empty() {
             self.reset(&ends);
         }

@@ -25,6 +25,9 @@ pub struct CurveRow {
     pub tau: f64,
     /// Share of this row's steps whose joint action was in D_t.
     pub coordination: f64,
+    /// Episodes ended since the start (at the goal, or at `learn.episode_limit`).
+    #[serde(default)]
+    pub episodes: u64,
 }
 
 pub struct Trained {
@@ -44,6 +47,8 @@ pub struct Totals {
     pub window_steps: u64,
     pub window_coord: u64,
     pub next_log: u64,
+    #[serde(default)]
+    pub episodes: u64,
 }
 
 /// Everything besides theta and the history that a run needs to go on exactly where it
@@ -94,6 +99,7 @@ impl<'a> Trainer<'a> {
                 window_steps: 0,
                 window_coord: 0,
                 next_log: cfg.learn.log_every,
+                episodes: 0,
             },
             curve: Vec::new(),
             clock: std::time::Instant::now(),
@@ -180,6 +186,7 @@ impl<'a> Trainer<'a> {
             tt.collisions += s.collisions;
             tt.window_steps += e;
             tt.window_coord += s.coordinated;
+            tt.episodes += s.episodes;
             if tt.t >= tt.next_log || tt.t >= total {
                 let secs = self.clock.elapsed().as_secs_f64().max(1e-9);
                 self.curve.push(CurveRow {
@@ -192,6 +199,7 @@ impl<'a> Trainer<'a> {
                     epsilon: cfg.epsilon(tt.t),
                     tau: cfg.tau(tt.t),
                     coordination: tt.window_coord as f64 / tt.window_steps.max(1) as f64,
+                    episodes: tt.episodes,
                 });
                 (tt.window_steps, tt.window_coord) = (0, 0);
                 self.clock = std::time::Instant::now();
