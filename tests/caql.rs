@@ -1850,8 +1850,9 @@ mod resume {
             .spawn()
             .unwrap();
         wait_for(&cut.join("checkpoint.bin"), &mut child);
-        let ok = Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
+        // The shell's own kill: no procps needed.
+        let ok = Command::new("sh")
+            .args(["-c", &format!("kill -INT {}", child.id())])
             .status()
             .unwrap();
         assert!(ok.success());
