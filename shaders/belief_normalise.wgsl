@@ -2,16 +2,7 @@
 // normaliser is zero or not finite, the belief becomes the prediction alone, renormalised
 // (SPEC section 3), and `fallback[e]` is set.
 
-@group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> pre_start: array<u32>;
-@group(0) @binding(2) var<storage, read> pre: array<Pred>;
-@group(0) @binding(3) var<storage, read> support: array<u32>;
-@group(0) @binding(4) var<storage, read> likelihood: array<f32>;
-@group(0) @binding(5) var<storage, read> actions: array<u32>;
-@group(0) @binding(6) var<storage, read> obs: array<u32>;
-@group(0) @binding(7) var<storage, read> skip: array<u32>;
-@group(0) @binding(8) var<storage, read> belief_in: array<f32>;
-@group(0) @binding(9) var<storage, read_write> belief_out: array<f32>;
+// Bindings 0-9 are declared in dynamics.wgsl.
 @group(0) @binding(10) var<storage, read> partial: array<f32>;
 @group(0) @binding(11) var<storage, read_write> fallback: array<u32>;
 

@@ -1,5 +1,17 @@
 // The joint transition, pulled: what `belief_in` puts on joint state y under joint action u.
-// Used by belief_predict and by belief_normalise's zero-likelihood fallback.
+// Used by belief_predict and by belief_normalise's zero-likelihood fallback, which share
+// these bindings; each adds its own from 10 on.
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> pre_start: array<u32>;
+@group(0) @binding(2) var<storage, read> pre: array<Pred>;
+@group(0) @binding(3) var<storage, read> support: array<u32>;
+@group(0) @binding(4) var<storage, read> likelihood: array<f32>;
+@group(0) @binding(5) var<storage, read> actions: array<u32>;
+@group(0) @binding(6) var<storage, read> obs: array<u32>;
+@group(0) @binding(7) var<storage, read> skip: array<u32>;
+@group(0) @binding(8) var<storage, read> belief_in: array<f32>;
+@group(0) @binding(9) var<storage, read_write> belief_out: array<f32>;
 
 // Two robots' possible end cells (staying included) intersect.
 fn collides(t: array<u32, MAX_ROBOTS>, u: u32) -> bool {

@@ -34,6 +34,17 @@ pub fn mask_words(joint_actions: usize) -> usize {
     joint_actions.div_ceil(32)
 }
 
+/// One environment's `D_t = {u : Q(b, u) >= max Q(b, .) - delta}` as `mask_words` bits.
+pub fn delta_optimal(q: &[f32], delta: f64, mask: &mut [u32]) {
+    let max = q.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+    mask.fill(0);
+    for (u, &v) in q.iter().enumerate() {
+        if v as f64 >= max - delta {
+            mask[u / 32] |= 1 << (u % 32);
+        }
+    }
+}
+
 pub fn in_mask(mask: &[u32], u: usize) -> bool {
     mask[u / 32] >> (u % 32) & 1 == 1
 }
@@ -109,7 +120,7 @@ impl Device {
 
     pub fn describe(&self) -> String {
         match self {
-            Device::Cpu => format!("cpu (sparse f32, {} threads)", rayon::current_num_threads()),
+            Device::Cpu => crate::belief::sparse::CpuBackend::description(),
             Device::Gpu(g) => format!("gpu: {}", g.describe()),
         }
     }

@@ -40,6 +40,8 @@ pub struct Initial {
     pub support: Vec<u32>,
     mask: Vec<bool>,
     p: f32,
+    /// Its ABAP key (the first entries of the support, all equal).
+    key: BeliefKey,
 }
 
 impl Initial {
@@ -52,7 +54,14 @@ impl Initial {
             .map(|x| x as u32)
             .collect();
         let p = 1.0 / support.len() as f32;
-        Initial { support, mask, p }
+        let n = support.len().min(KEY_LEN);
+        let key = BeliefKey::from_pairs(support[..n].iter().map(|&x| (x, p)));
+        Initial {
+            support,
+            mask,
+            p,
+            key,
+        }
     }
     fn prob(&self, x: usize) -> f32 {
         if self.mask[x] { self.p } else { 0.0 }
@@ -105,6 +114,10 @@ impl CpuBackend {
             beliefs,
             theta,
         }
+    }
+
+    pub fn description() -> String {
+        format!("cpu (sparse f32, {} threads)", rayon::current_num_threads())
     }
 
     pub fn game(&self) -> &TeamGame {
@@ -290,7 +303,7 @@ impl CpuBackend {
 
 impl Backend for CpuBackend {
     fn describe(&self) -> String {
-        format!("cpu (sparse f32, {} threads)", rayon::current_num_threads())
+        CpuBackend::description()
     }
 
     fn envs(&self) -> usize {
@@ -326,23 +339,14 @@ impl Backend for CpuBackend {
         let na = self.game.joint_actions;
         let w = crate::backend::mask_words(na);
         for (qe, me) in q.chunks(na).zip(mask.chunks_mut(w)) {
-            let max = qe.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
-            me.fill(0);
-            for (u, &v) in qe.iter().enumerate() {
-                if v as f64 >= max - delta {
-                    me[u / 32] |= 1 << (u % 32);
-                }
-            }
+            crate::backend::delta_optimal(qe, delta, me);
         }
         if let Some(out) = keys {
             out.par_iter_mut()
                 .zip(self.beliefs.par_iter())
                 .for_each(|(k, b)| {
                     *k = if b.initial {
-                        let n = self.init.support.len().min(KEY_LEN);
-                        BeliefKey::from_pairs(
-                            self.init.support[..n].iter().map(|&x| (x, self.init.p)),
-                        )
+                        self.init.key
                     } else {
                         BeliefKey::top(&b.idx, &b.p)
                     };

@@ -185,33 +185,17 @@ fn train_step(device: &Device, game: &Arc<TeamGame>, e: usize, seconds: f64) -> 
     let mut rewards = vec![0.0; e];
     let warm = cfg.abap.history.div_ceil(e).clamp(2, 200) as u64;
     let mut t = 0u64;
-    for _ in 0..warm {
-        envs.step(
-            &cfg,
-            Method::Caql,
-            &mut history,
-            t,
-            true,
-            0.5,
-            &done,
-            &mut rewards,
-        );
+    let mut step = || {
+        envs.step(&cfg, Method::Caql, &mut history, t, true, 0.5, &done, &mut rewards);
         t += e as u64;
+    };
+    for _ in 0..warm {
+        step();
     }
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < seconds || steps < 2 {
-        envs.step(
-            &cfg,
-            Method::Caql,
-            &mut history,
-            t,
-            true,
-            0.5,
-            &done,
-            &mut rewards,
-        );
-        t += e as u64;
+        step();
         steps += 1;
     }
     Ok((steps * e as u64) as f64 / start.elapsed().as_secs_f64())

@@ -16,17 +16,6 @@ pub struct Shared<'a> {
     pub k: usize,
 }
 
-/// `D_t` as a mask, and its size.
-pub fn virtual_game(q: &[f32], delta: f64, in_d: &mut [bool]) -> usize {
-    let max = q.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
-    let mut n = 0;
-    for (d, &v) in in_d.iter_mut().zip(q) {
-        *d = v as f64 >= max - delta;
-        n += *d as usize;
-    }
-    n
-}
-
 /// Boltzmann over `Q_i(a_i) = max_{a_-i} Q(a_i, a_-i)` at temperature `tau`.
 fn boltzmann(s: &Shared, agent: usize, tau: f64, rng: &mut Stream) -> usize {
     let mut qi = vec![f64::NEG_INFINITY; s.space.own];
