@@ -186,7 +186,16 @@ fn train_step(device: &Device, game: &Arc<TeamGame>, e: usize, seconds: f64) -> 
     let warm = cfg.abap.history.div_ceil(e).clamp(2, 200) as u64;
     let mut t = 0u64;
     let mut step = || {
-        envs.step(&cfg, Method::Caql, &mut history, t, true, 0.5, &done, &mut rewards);
+        envs.step(
+            &cfg,
+            Method::Caql,
+            &mut history,
+            t,
+            true,
+            0.5,
+            &done,
+            &mut rewards,
+        );
         t += e as u64;
     };
     for _ in 0..warm {
