@@ -47,6 +47,16 @@ pub enum Form {
     SoftAggregation,
 }
 
+/// Where theta starts (see `learn::init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Init {
+    /// Every entry `learn.theta0`.
+    Constant,
+    /// The relaxed model's optimistic value of each joint state (a shaping potential).
+    Relaxed,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GameConfig {
@@ -75,6 +85,8 @@ pub struct LearnConfig {
     /// Every entry of theta at the start: optimism (the paper does not say; 0 is pessimistic
     /// here, since collisions cost and only the goal pays).
     pub theta0: f64,
+    /// `constant` (every entry `theta0`) or `relaxed` (see `learn::init`).
+    pub init: Init,
     /// `eps_t = eps0 / (1 + t / eps_scale)` (GLIE: sums to infinity, tends to 0).
     pub eps0: f64,
     pub eps_scale: f64,
@@ -154,6 +166,7 @@ impl Default for Config {
                 alpha_scale: 200_000.0,
                 alpha_power: 0.6,
                 theta0: 5.0,
+                init: Init::Relaxed,
                 eps0: 0.3,
                 eps_scale: 200_000.0,
                 tau0: 1.0,

@@ -2,6 +2,7 @@
 //! and the paper's evaluation protocol.
 
 pub mod bap;
+pub mod init;
 pub mod policy;
 pub mod run;
 pub mod train;

@@ -3,7 +3,7 @@
 use super::run::Envs;
 use crate::backend::Device;
 use crate::belief::sparse::SparseBelief;
-use crate::config::{Config, Method};
+use crate::config::{Config, Init, Method};
 use crate::error::Result;
 use crate::history::History;
 use crate::model::team::{COLLISION_REWARD, GOAL_REWARD, TeamGame};
@@ -82,11 +82,13 @@ impl<'a> Trainer<'a> {
     pub fn new(cfg: &'a Config, game: &Arc<TeamGame>, device: &Device) -> Result<Trainer<'a>> {
         let e = cfg.learn.envs;
         let mut backend = device.backend(game, e)?;
-        if cfg.learn.theta0 != 0.0 {
-            backend.set_theta(&vec![
+        match cfg.learn.init {
+            Init::Relaxed => backend.set_theta(&super::init::relaxed_theta(game)),
+            Init::Constant if cfg.learn.theta0 != 0.0 => backend.set_theta(&vec![
                 cfg.learn.theta0 as f32;
                 game.joint_states * game.joint_actions
-            ]);
+            ]),
+            Init::Constant => {}
         }
         Ok(Trainer {
             envs: Envs::new(game.clone(), backend, cfg.learn.seed, 0),
