@@ -53,8 +53,10 @@ pub enum Form {
 pub enum Init {
     /// Every entry `learn.theta0`.
     Constant,
-    /// The relaxed model's optimistic value of each joint state (a shaping potential).
+    /// The team game without the interaction between robots, solved (see `learn::init`).
     Relaxed,
+    /// Each robot alone: `R_goal * min_i Q_i(x_i, u_i)` (see `learn::init`).
+    Solo,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -228,6 +228,33 @@ mod maps {
     }
 
     #[test]
+    fn no_scenario_parks_a_robot_in_the_other_ones_way() {
+        // The leader (A) resting on its goal cell must not lie on the follower's path, nor within
+        // reach (two cells ahead) of any of its forward moves: the collision rule would then
+        // block the follower for good, and only A leaving its goal again could free it.
+        for s in &scenario::SCENARIOS {
+            let m = scenario::load_map(s.id).unwrap();
+            {
+                let (home, mover) = (0, 1);
+                let parked = m.robots[home].goal;
+                let path = m
+                    .shortest_path(m.robots[mover].start, m.robots[mover].goal)
+                    .unwrap();
+                for w in path.windows(2) {
+                    let d = (0..4).find(|&d| m.next(w[0], d) == Some(w[1])).unwrap();
+                    assert!(
+                        w[1] != parked && m.next(w[1], d) != Some(parked),
+                        "{}: robot {mover}'s move {} -> {} can reach robot {home}'s goal {parked}",
+                        s.id,
+                        w[0],
+                        w[1]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn every_scenario_has_sharing_paths() {
         for s in &scenario::SCENARIOS {
             let m = scenario::load_map(s.id).unwrap();
@@ -923,6 +950,41 @@ mod learning {
         )
         .unwrap();
         assert!(s.success >= 0.9, "QMDP success {}", s.success);
+    }
+
+    #[test]
+    fn the_relaxed_start_bounds_the_team_optimum_from_above() {
+        // Optimism is what keeps exploration going; a table below Q* anywhere would be a bug.
+        for robots in [1, 2] {
+            let g = game(robots, CAMERA);
+            let q = train::qmdp(&g);
+            let na = g.joint_actions;
+            let tables = [
+                ("relaxed", caql::learn::init::relaxed_theta(&g)),
+                ("solo", caql::learn::init::solo_theta(&g)),
+            ];
+            for (name, h) in &tables {
+                let mut tight = 0;
+                for x in (0..g.joint_states).filter(|&x| g.valid(&g.decode(x))) {
+                    for u in 0..na {
+                        let (hv, qv) = (h[x * na + u] as f64, q[x * na + u] as f64);
+                        assert!(
+                            hv >= qv - 1e-3,
+                            "{robots} robots, {name}, x {x} u {u}: {hv} < Q* {qv} (diff {})",
+                            qv - hv
+                        );
+                        tight += ((hv - qv).abs() < 1e-3) as usize;
+                    }
+                }
+                // One robot alone is no relaxation at all: the table is Q* itself.
+                if robots == 1 {
+                    assert_eq!(tight, g.valid_joint_states() * na, "{name}");
+                }
+            }
+            // Each robot alone knows less than the team without collisions.
+            let (relaxed, solo) = (&tables[0].1, &tables[1].1);
+            assert!(relaxed.iter().zip(solo).all(|(r, s)| *r <= *s + 1e-3));
+        }
     }
 
     #[test]

@@ -84,6 +84,7 @@ impl<'a> Trainer<'a> {
         let mut backend = device.backend(game, e)?;
         match cfg.learn.init {
             Init::Relaxed => backend.set_theta(&super::init::relaxed_theta(game)),
+            Init::Solo => backend.set_theta(&super::init::solo_theta(game)),
             Init::Constant if cfg.learn.theta0 != 0.0 => backend.set_theta(&vec![
                 cfg.learn.theta0 as f32;
                 game.joint_states * game.joint_actions
@@ -356,8 +357,17 @@ pub fn evaluate(
 /// `Q*(x, u)` (so `sum_x b(x) Q*(x, u)` is the same product as CAQL's Q-values). A goal step
 /// is terminal; invalid joint states keep 0.
 pub fn qmdp(game: &TeamGame) -> Vec<f32> {
+    value_iteration(game, true)
+}
+
+/// Value iteration on the fully observable team game, to 1e-6. Without `collisions`, the
+/// robots move independently and may share a cell (the relaxed game of `learn::init`), so every
+/// joint-state index is a state.
+pub fn value_iteration(game: &TeamGame, collisions: bool) -> Vec<f32> {
     let (nx, na, gamma) = (game.joint_states, game.joint_actions, game.gamma);
-    let valid: Vec<bool> = (0..nx).map(|x| game.valid(&game.decode(x))).collect();
+    let valid: Vec<bool> = (0..nx)
+        .map(|x| !collisions || game.valid(&game.decode(x)))
+        .collect();
     let goal: Vec<bool> = (0..nx).map(|x| game.is_goal(&game.decode(x))).collect();
     let mut v = vec![0.0f64; nx];
     let mut q = vec![0.0f64; nx * na];
@@ -368,13 +378,16 @@ pub fn qmdp(game: &TeamGame) -> Vec<f32> {
             }
             let t = game.decode(x);
             for (u, qu) in row.iter_mut().enumerate() {
-                *qu = if game.collides(&t, u) {
+                let mut s = 0.0;
+                let mut add =
+                    |y: usize, p: f64| s += p * if goal[y] { GOAL_REWARD } else { gamma * v[y] };
+                *qu = if !collisions {
+                    game.for_each_independent_move(x, u, &mut add);
+                    s
+                } else if game.collides(&t, u) {
                     COLLISION_REWARD + gamma * v[x]
                 } else {
-                    let mut s = 0.0;
-                    game.for_each_successor(x, u, |y, p| {
-                        s += p * if goal[y] { GOAL_REWARD } else { gamma * v[y] }
-                    });
+                    game.for_each_successor(x, u, &mut add);
                     s
                 };
             }

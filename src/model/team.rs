@@ -230,11 +230,17 @@ impl TeamGame {
 
     /// Calls `f(y, p)` for every successor of `x` under `u` (a collision maps `x` to itself).
     pub fn for_each_successor(&self, x: usize, u: usize, mut f: impl FnMut(usize, f64)) {
-        let t = self.decode(x);
-        if self.collides(&t, u) {
+        if self.collides(&self.decode(x), u) {
             f(x, 1.0);
             return;
         }
+        self.for_each_independent_move(x, u, f);
+    }
+
+    /// Calls `f(y, p)` for every successor of `x` under `u` as if the robots could pass through
+    /// each other (no collision rule; `y` may put two robots in one cell).
+    pub fn for_each_independent_move(&self, x: usize, u: usize, mut f: impl FnMut(usize, f64)) {
+        let t = self.decode(x);
         let ms: Vec<&Moves> = (0..self.robots)
             .map(|i| self.robot_moves(t[i], self.action_of(u, i)))
             .collect();
