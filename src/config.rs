@@ -84,10 +84,10 @@ pub struct LearnConfig {
     pub alpha0: f64,
     pub alpha_scale: f64,
     pub alpha_power: f64,
-    /// Every entry of theta at the start: optimism (the paper does not say; 0 is pessimistic
-    /// here, since collisions cost and only the goal pays).
+    /// Every entry of theta at the start when `init = "constant"` (the paper does not say; 0 is
+    /// pessimistic here, since collisions cost and only the goal pays).
     pub theta0: f64,
-    /// `constant` (every entry `theta0`) or `relaxed` (see `learn::init`).
+    /// `relaxed`, `solo` or `constant` (see `learn::init`).
     pub init: Init,
     /// `eps_t = eps0 / (1 + t / eps_scale)` (GLIE: sums to infinity, tends to 0).
     pub eps0: f64,

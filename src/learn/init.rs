@@ -19,7 +19,21 @@
 //!   corridor, beyond the one-step collision rule. At such a belief the orders start nearly
 //!   tied, so `D_t` holds them all, and agreeing on one is ABAP's job.
 
+use crate::config::{Init, LearnConfig};
 use crate::model::team::{COLLISION_REWARD, GOAL_REWARD, TeamGame};
+
+/// The theta a fresh run starts from (`None`: all zeros, which every backend starts with).
+pub fn initial_theta(learn: &LearnConfig, game: &TeamGame) -> Option<Vec<f32>> {
+    match learn.init {
+        Init::Relaxed => Some(relaxed_theta(game)),
+        Init::Solo => Some(solo_theta(game)),
+        Init::Constant if learn.theta0 != 0.0 => Some(vec![
+            learn.theta0 as f32;
+            game.joint_states * game.joint_actions
+        ]),
+        Init::Constant => None,
+    }
+}
 
 /// The relaxed table, theta-shaped (joint state major). Joint states with two robots in one
 /// cell, which no belief ever weighs, get 0.

@@ -3,7 +3,7 @@
 use super::run::Envs;
 use crate::backend::Device;
 use crate::belief::sparse::SparseBelief;
-use crate::config::{Config, Init, Method};
+use crate::config::{Config, Method};
 use crate::error::Result;
 use crate::history::History;
 use crate::model::team::{COLLISION_REWARD, GOAL_REWARD, TeamGame};
@@ -80,16 +80,21 @@ pub struct Trainer<'a> {
 
 impl<'a> Trainer<'a> {
     pub fn new(cfg: &'a Config, game: &Arc<TeamGame>, device: &Device) -> Result<Trainer<'a>> {
+        let theta = super::init::initial_theta(&cfg.learn, game);
+        Trainer::start(cfg, game, device, theta.as_deref())
+    }
+
+    /// A fresh run whose theta is `theta` (`None`: all zeros).
+    fn start(
+        cfg: &'a Config,
+        game: &Arc<TeamGame>,
+        device: &Device,
+        theta: Option<&[f32]>,
+    ) -> Result<Trainer<'a>> {
         let e = cfg.learn.envs;
         let mut backend = device.backend(game, e)?;
-        match cfg.learn.init {
-            Init::Relaxed => backend.set_theta(&super::init::relaxed_theta(game)),
-            Init::Solo => backend.set_theta(&super::init::solo_theta(game)),
-            Init::Constant if cfg.learn.theta0 != 0.0 => backend.set_theta(&vec![
-                cfg.learn.theta0 as f32;
-                game.joint_states * game.joint_actions
-            ]),
-            Init::Constant => {}
+        if let Some(theta) = theta {
+            backend.set_theta(theta);
         }
         Ok(Trainer {
             envs: Envs::new(game.clone(), backend, cfg.learn.seed, 0),
@@ -122,7 +127,6 @@ impl<'a> Trainer<'a> {
         history: History,
         snap: Snapshot,
     ) -> Result<Trainer<'a>> {
-        let mut tr = Trainer::new(cfg, game, device)?;
         let e = cfg.learn.envs;
         let n = game.robots;
         let fits = snap.states.len() == e
@@ -140,7 +144,7 @@ impl<'a> Trainer<'a> {
                 format!("its saved state does not fit {e} environments of this game"),
             ));
         }
-        tr.envs.backend.set_theta(theta);
+        let mut tr = Trainer::start(cfg, game, device, Some(theta))?;
         tr.envs.backend.load_beliefs(&snap.beliefs);
         tr.envs.states = snap.states;
         if snap.episode_steps.len() == e {
