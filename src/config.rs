@@ -4,6 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::history::Metric;
+use crate::learn::bap::Uninformed;
 use crate::model::team::SensingKind;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -114,6 +115,13 @@ pub struct AbapConfig {
     pub k: usize,
     pub history: usize,
     pub metric: Metric,
+    /// BAP's play when no sample can be completed into D (`any` or `own-part-of-d`).
+    #[serde(default = "default_uninformed")]
+    pub uninformed: Uninformed,
+}
+
+fn default_uninformed() -> Uninformed {
+    Uninformed::OwnPartOfD
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -173,7 +181,7 @@ impl Default for Config {
                 eps_scale: 200_000.0,
                 tau0: 1.0,
                 tau_scale: 200_000.0,
-                delta0: 0.5,
+                delta0: 0.2,
                 delta_scale: 100_000.0,
                 log_every: 10_000,
                 checkpoint_every: 200_000,
@@ -184,6 +192,7 @@ impl Default for Config {
                 k: 3,
                 history: 20_000,
                 metric: Metric::L2,
+                uninformed: default_uninformed(),
             },
             eval: EvalConfig {
                 trials: 2000,

@@ -6,7 +6,7 @@ use caql::backend::{Backend, Device, UpdateForm};
 use caql::belief::{exact, sparse::CpuBackend};
 use caql::config::Config;
 use caql::history::{BeliefKey, History, Metric, Play};
-use caql::learn::bap::{self, Decision, JointSpace};
+use caql::learn::bap::{self, Decision, JointSpace, Uninformed};
 use caql::model::map::Map;
 use caql::model::navigation;
 use caql::model::pomdp::Pomdp;
@@ -686,7 +686,13 @@ mod bap_games {
     const WEAK: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
 
     /// Plays `steps` rounds; returns the joint actions played.
-    fn play(in_d: &[bool], seed: u64, biased: bool, steps: usize) -> Vec<u32> {
+    fn play(
+        in_d: &[bool],
+        seed: u64,
+        biased: bool,
+        uninformed: Uninformed,
+        steps: usize,
+    ) -> Vec<u32> {
         let space = JointSpace { agents: 2, own: 3 };
         let (m, k) = (12, 3);
         let mut rngs = [Stream::new(seed, 1), Stream::new(seed, 2)];
@@ -703,6 +709,7 @@ mod bap_games {
                     m,
                     k,
                     in_d,
+                    uninformed,
                 };
                 let a = if biased {
                     bap::bap(&d, rng)
@@ -726,13 +733,15 @@ mod bap_games {
     fn bap_locks_onto_one_optimal_joint_action_in_every_seed() {
         for (name, game) in [("penalty", PENALTY), ("climbing", CLIMBING), ("weak", WEAK)] {
             let d = optimal_set(game);
-            for seed in 0..100 {
-                let p = play(&d, seed, true, 600);
-                assert!(
-                    locks(&p, &d, 300),
-                    "{name} seed {seed}: BAP did not lock on ({:?})",
-                    &p[300..320]
-                );
+            for uninformed in [Uninformed::Any, Uninformed::OwnPartOfD] {
+                for seed in 0..100 {
+                    let p = play(&d, seed, true, uninformed, 600);
+                    assert!(
+                        locks(&p, &d, 300),
+                        "{name} {uninformed:?} seed {seed}: BAP did not lock on ({:?})",
+                        &p[300..320]
+                    );
+                }
             }
         }
     }
@@ -741,12 +750,43 @@ mod bap_games {
     fn adaptive_play_without_the_bias_does_not_always_lock() {
         let d = optimal_set(WEAK);
         let failures = (0..100)
-            .filter(|&seed| !locks(&play(&d, seed, false, 600), &d, 300))
+            .filter(|&seed| !locks(&play(&d, seed, false, Uninformed::Any, 600), &d, 300))
             .count();
         assert!(
             failures > 0,
             "AP locked on in all 100 seeds of a game with weak optima"
         );
+    }
+
+    /// Samples that no member of D completes leave every action at payoff 0: `any` then draws
+    /// from all own actions, `own-part-of-d` only from the parts that members of D use.
+    #[test]
+    fn uninformed_samples_fall_back_as_configured() {
+        let space = JointSpace { agents: 2, own: 3 };
+        let mut in_d = vec![false; 9];
+        in_d[space.with_part(space.with_part(0, 0, 2), 1, 1) as usize] = true; // (2, 1)
+        let plays: Vec<(u32, u64)> = (0..12).map(|t| (0u32, t)).collect(); // others always 0
+        let mut seen = [[0usize; 3]; 2];
+        for (n, uninformed) in [Uninformed::Any, Uninformed::OwnPartOfD]
+            .into_iter()
+            .enumerate()
+        {
+            let mut rng = Stream::new(9, n as u64);
+            for _ in 0..300 {
+                let d = Decision {
+                    space,
+                    agent: 0,
+                    plays: &plays,
+                    m: 12,
+                    k: 3,
+                    in_d: &in_d,
+                    uninformed,
+                };
+                seen[n][bap::bap(&d, &mut rng)] += 1;
+            }
+        }
+        assert!(seen[0].iter().all(|&c| c > 50), "any: {:?}", seen[0]);
+        assert_eq!(seen[1], [0, 0, 300], "own-part-of-d");
     }
 
     #[test]
@@ -762,52 +802,55 @@ mod bap_games {
     /// ABAP on a small continuous-state team game: beliefs drift, D has two optimal joint actions.
     #[test]
     fn abap_coordinates_on_a_continuous_state_game() {
-        let space = JointSpace { agents: 2, own: 2 };
-        let in_d = [true, false, false, true]; // (0,0) and (1,1)
-        let mut h = History::new(5000, Metric::L2);
-        let mut rngs = [Stream::new(3, 1), Stream::new(3, 2)];
-        let mut env = Stream::new(3, 0);
-        let mut coordinated = 0;
-        for t in 0..3000u64 {
-            let b = env.uniform() as f32;
-            let key = BeliefKey::from_pairs([(0, b), (1, 1.0 - b)]);
-            let near: Vec<(u32, u64)> = h
-                .nearest(&key, 12)
-                .into_iter()
-                .map(|n| (h.play(n.slot).action, h.play(n.slot).time))
-                .collect();
-            let mut u = 0;
-            for (i, rng) in rngs.iter_mut().enumerate() {
-                u = space.with_part(
-                    u,
-                    i,
-                    bap::bap(
-                        &Decision {
-                            space,
-                            agent: i,
-                            plays: &near,
-                            m: 12,
-                            k: 3,
-                            in_d: &in_d,
-                        },
-                        rng,
-                    ),
-                );
+        for uninformed in [Uninformed::Any, Uninformed::OwnPartOfD] {
+            let space = JointSpace { agents: 2, own: 2 };
+            let in_d = [true, false, false, true]; // (0,0) and (1,1)
+            let mut h = History::new(5000, Metric::L2);
+            let mut rngs = [Stream::new(3, 1), Stream::new(3, 2)];
+            let mut env = Stream::new(3, 0);
+            let mut coordinated = 0;
+            for t in 0..3000u64 {
+                let b = env.uniform() as f32;
+                let key = BeliefKey::from_pairs([(0, b), (1, 1.0 - b)]);
+                let near: Vec<(u32, u64)> = h
+                    .nearest(&key, 12)
+                    .into_iter()
+                    .map(|n| (h.play(n.slot).action, h.play(n.slot).time))
+                    .collect();
+                let mut u = 0;
+                for (i, rng) in rngs.iter_mut().enumerate() {
+                    u = space.with_part(
+                        u,
+                        i,
+                        bap::bap(
+                            &Decision {
+                                space,
+                                agent: i,
+                                plays: &near,
+                                m: 12,
+                                k: 3,
+                                in_d: &in_d,
+                                uninformed,
+                            },
+                            rng,
+                        ),
+                    );
+                }
+                if t >= 2000 {
+                    coordinated += in_d[u as usize] as usize;
+                }
+                h.push(Play {
+                    key,
+                    action: u,
+                    time: t,
+                });
             }
-            if t >= 2000 {
-                coordinated += in_d[u as usize] as usize;
-            }
-            h.push(Play {
-                key,
-                action: u,
-                time: t,
-            });
+            // Independent uniform picks from D would coordinate on about half of the steps.
+            assert!(
+                coordinated >= 970,
+                "ABAP ({uninformed:?}) coordinated on only {coordinated} of the last 1000 steps"
+            );
         }
-        // Independent uniform picks from D would coordinate on about half of the steps.
-        assert!(
-            coordinated >= 970,
-            "ABAP coordinated on only {coordinated} of the last 1000 steps"
-        );
     }
 }
 

@@ -40,6 +40,19 @@ pub struct Decision<'a> {
     pub k: usize,
     /// `in_d[u]`: u is in the delta-optimal set.
     pub in_d: &'a [bool],
+    pub uninformed: Uninformed,
+}
+
+/// What an agent plays when none of its sampled profiles can be completed into D, so every own
+/// action ties at payoff 0 in the virtual game.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Uninformed {
+    /// Any own action, uniformly (SPEC's tie rule read literally).
+    Any,
+    /// Its own part of a uniformly drawn member of D: the tie is broken toward actions that
+    /// some member of D uses, since the rest can never score in the virtual game.
+    OwnPartOfD,
 }
 
 /// Checks `k <= m / (N + 2)`, the condition BAP's convergence proof needs.
@@ -78,6 +91,14 @@ fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> usize {
         }
     }
     let top = *score.iter().max().unwrap();
+    if top == 0 && d.uninformed == Uninformed::OwnPartOfD {
+        let members: Vec<u32> = (0..d.space.size() as u32)
+            .filter(|&u| d.in_d[u as usize])
+            .collect();
+        if !members.is_empty() {
+            return d.space.part(members[rng.below(members.len())], d.agent);
+        }
+    }
     let ties: Vec<usize> = (0..d.space.own).filter(|&a| score[a] == top).collect();
     ties[rng.below(ties.len())]
 }

@@ -14,6 +14,7 @@ pub struct Shared<'a> {
     pub plays: &'a [(u32, u64)],
     pub m: usize,
     pub k: usize,
+    pub uninformed: bap::Uninformed,
 }
 
 /// Boltzmann over `Q_i(a_i) = max_{a_-i} Q(a_i, a_-i)` at temperature `tau`.
@@ -88,6 +89,7 @@ pub fn joint_action(
                     m: s.m,
                     k: s.k,
                     in_d,
+                    uninformed: s.uninformed,
                 },
                 rng,
             ),

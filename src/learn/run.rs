@@ -155,6 +155,7 @@ impl Envs {
                 plays: &self.near[e],
                 m: cfg.abap.m,
                 k: cfg.abap.k,
+                uninformed: cfg.abap.uninformed,
             };
             let u = policy::joint_action(method, &shared, in_d, explore, &mut self.agent_rng[e]);
             self.actions[e] = u;

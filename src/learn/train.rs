@@ -281,8 +281,9 @@ pub struct EvalStats {
 }
 
 /// The paper's protocol: exploration off, `trials` independent trials of `horizon` steps from
-/// the start configuration and the initial belief; a trial ends at the goal. The history is
-/// read, not extended, so trials are independent.
+/// the start configuration and the initial belief; a trial ends at the goal. With
+/// `eval.history = "extend"` the trials' plays enter (a copy of) the history, stamped with one
+/// clock that runs on across batches, so "most recent" stays well defined.
 pub fn evaluate(
     cfg: &Config,
     game: &Arc<TeamGame>,
@@ -303,6 +304,7 @@ pub fn evaluate(
     let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
         (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
     let mut first = 0;
+    let mut clock = learnt_t;
     while first < ev.trials {
         let b = ev.batch.min(ev.trials - first);
         let mut backend = device.backend(game, b)?;
@@ -312,17 +314,18 @@ pub fn evaluate(
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];
         let mut disc = 1.0;
-        for k in 0..ev.horizon {
+        for _ in 0..ev.horizon {
             let s = envs.step(
                 cfg,
                 method,
                 &mut hist,
-                learnt_t + (first + k) as u64,
+                clock,
                 false,
                 delta,
                 &done,
                 &mut rewards,
             );
+            clock += 1;
             coord += s.coordinated;
             collisions += s.collisions;
             steps += done.iter().filter(|d| !**d).count() as u64;
