@@ -92,11 +92,11 @@ fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> usize {
     }
     let top = *score.iter().max().unwrap();
     if top == 0 && d.uninformed == Uninformed::OwnPartOfD {
-        let members: Vec<u32> = (0..d.space.size() as u32)
-            .filter(|&u| d.in_d[u as usize])
-            .collect();
-        if !members.is_empty() {
-            return d.space.part(members[rng.below(members.len())], d.agent);
+        let size = d.in_d.iter().filter(|&&x| x).count();
+        if size > 0 {
+            let r = rng.below(size);
+            let u = (0..d.in_d.len()).filter(|&u| d.in_d[u]).nth(r).unwrap();
+            return d.space.part(u as u32, d.agent);
         }
     }
     let ties: Vec<usize> = (0..d.space.own).filter(|&a| score[a] == top).collect();
