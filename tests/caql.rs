@@ -234,22 +234,20 @@ mod maps {
         // block the follower for good, and only A leaving its goal again could free it.
         for s in &scenario::SCENARIOS {
             let m = scenario::load_map(s.id).unwrap();
-            {
-                let (home, mover) = (0, 1);
-                let parked = m.robots[home].goal;
-                let path = m
-                    .shortest_path(m.robots[mover].start, m.robots[mover].goal)
-                    .unwrap();
-                for w in path.windows(2) {
-                    let d = (0..4).find(|&d| m.next(w[0], d) == Some(w[1])).unwrap();
-                    assert!(
-                        w[1] != parked && m.next(w[1], d) != Some(parked),
-                        "{}: robot {mover}'s move {} -> {} can reach robot {home}'s goal {parked}",
-                        s.id,
-                        w[0],
-                        w[1]
-                    );
-                }
+            let (home, mover) = (0, 1);
+            let parked = m.robots[home].goal;
+            let path = m
+                .shortest_path(m.robots[mover].start, m.robots[mover].goal)
+                .unwrap();
+            for w in path.windows(2) {
+                let d = (0..4).find(|&d| m.next(w[0], d) == Some(w[1])).unwrap();
+                assert!(
+                    w[1] != parked && m.next(w[1], d) != Some(parked),
+                    "{}: robot {mover}'s move {} -> {} can reach robot {home}'s goal {parked}",
+                    s.id,
+                    w[0],
+                    w[1]
+                );
             }
         }
     }

@@ -388,13 +388,10 @@ pub fn value_iteration(game: &TeamGame, collisions: bool) -> Vec<f32> {
                 let mut s = 0.0;
                 let mut add =
                     |y: usize, p: f64| s += p * if goal[y] { GOAL_REWARD } else { gamma * v[y] };
-                *qu = if !collisions {
-                    game.for_each_independent_move(x, u, &mut add);
-                    s
-                } else if game.collides(&t, u) {
+                *qu = if collisions && game.collides(&t, u) {
                     COLLISION_REWARD + gamma * v[x]
                 } else {
-                    game.for_each_successor(x, u, &mut add);
+                    game.for_each_independent_move(x, u, &mut add);
                     s
                 };
             }
