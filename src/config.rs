@@ -102,7 +102,8 @@ pub struct LearnConfig {
     /// Learning-curve rows every this many transitions.
     pub log_every: u64,
     /// Steps after which a learning episode without the goal restarts from the start
-    /// configuration (0: only the goal restarts it, as in the paper's text).
+    /// configuration (0: only the goal restarts it, as in the paper's text). A time limit, not a
+    /// terminal state: without it a team that wanders into a trap learns nothing else.
     pub episode_limit: u64,
     /// Transitions between checkpoints (0: only on Ctrl-C).
     pub checkpoint_every: u64,
@@ -185,7 +186,7 @@ impl Default for Config {
                 delta_scale: 100_000.0,
                 log_every: 10_000,
                 checkpoint_every: 200_000,
-                episode_limit: 0,
+                episode_limit: 1000,
             },
             abap: AbapConfig {
                 m: 12,

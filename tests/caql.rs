@@ -975,6 +975,39 @@ mod learning {
     }
 
     #[test]
+    fn the_episode_limit_restarts_learning_without_counting_a_goal() {
+        let g = game(2, CAMERA);
+        let mut c = cfg(Method::Caql);
+        c.learn.init = caql::config::Init::Constant;
+        c.learn.theta0 = 0.0;
+        let last = |c: &Config| {
+            let t = train::train(c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+            *t.curve.last().unwrap()
+        };
+        c.learn.episode_limit = 0;
+        let free = last(&c);
+        assert_eq!(
+            free.episodes, free.successes,
+            "with no limit only a goal ends an episode"
+        );
+        c.learn.episode_limit = 1;
+        let every = last(&c);
+        assert_eq!(
+            every.episodes, every.transitions,
+            "a limit of 1 ends every episode"
+        );
+        c.learn.episode_limit = 7;
+        let seven = last(&c);
+        let steps = seven.transitions / c.learn.envs as u64;
+        // At least one end per 7 steps in each environment, and goals still counted as goals.
+        assert!(
+            seven.episodes >= (steps / 7) * c.learn.envs as u64,
+            "{seven:?}"
+        );
+        assert!(seven.successes <= seven.episodes);
+    }
+
+    #[test]
     fn qmdp_reaches_the_goal_on_a_small_map() {
         let g = game(2, CAMERA);
         let c = cfg(Method::Qmdp);

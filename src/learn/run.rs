@@ -40,7 +40,8 @@ pub struct Envs {
     coeff: Vec<f32>,
     target: Vec<f32>,
     keys: Vec<BeliefKey>,
-    actions: Vec<u32>,
+    /// Each environment's last joint action.
+    pub actions: Vec<u32>,
     obs: Vec<u32>,
     pub last_goal: Vec<bool>,
     /// Steps since each environment's last reset (for `learn.episode_limit`).
