@@ -78,6 +78,8 @@ pub struct CpuBackend {
     /// The beliefs before the last `filter`, which `learn` reads.
     prev: Vec<SparseBelief>,
     theta: Vec<f32>,
+    /// Soft aggregation's pending additions, kept so a step allocates nothing.
+    adds: Vec<(usize, f32)>,
 }
 
 impl CpuBackend {
@@ -113,6 +115,7 @@ impl CpuBackend {
             prev: beliefs.clone(),
             beliefs,
             theta,
+            adds: Vec::new(),
         }
     }
 
@@ -383,7 +386,8 @@ impl Backend for CpuBackend {
             }
             UpdateForm::SoftAggregation => {
                 // Every environment reads theta as it was before this step.
-                let mut adds: Vec<(usize, f32)> = Vec::new();
+                let mut adds = std::mem::take(&mut self.adds);
+                adds.clear();
                 for (e, b) in self.prev.iter().enumerate() {
                     if coeff[e] == 0.0 {
                         continue;
@@ -393,9 +397,10 @@ impl Backend for CpuBackend {
                         adds.push((x * na + a, coeff[e] * p * (target[e] - theta[x * na + a])))
                     });
                 }
-                for (k, v) in adds {
+                for &(k, v) in &adds {
                     theta[k] += v;
                 }
+                self.adds = adds;
             }
         }
         self.theta = theta;
