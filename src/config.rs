@@ -133,8 +133,8 @@ pub struct EvalConfig {
     /// Trials run side by side.
     pub batch: usize,
     pub seed: u64,
-    /// ABAP's history during evaluation: `extend` (the evaluation's plays enter it, as ABAP
-    /// runs online) or `frozen` (read only, so trials are independent).
+    /// ABAP's history during evaluation: `frozen` (read only, so the trials are independent, as
+    /// the protocol says) or `extend` (the evaluation's plays enter it, as ABAP runs online).
     pub history: EvalHistory,
 }
 
@@ -200,7 +200,7 @@ impl Default for Config {
                 horizon: 250,
                 batch: 250,
                 seed: 1_000_003,
-                history: EvalHistory::Extend,
+                history: EvalHistory::Frozen,
             },
             memory_limit_bytes: 8 << 30,
         }
