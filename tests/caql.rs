@@ -996,6 +996,10 @@ mod learning {
             every.episodes, every.transitions,
             "a limit of 1 ends every episode"
         );
+        assert!(
+            every.successes < every.episodes,
+            "a restart at the limit is not a goal: {every:?}"
+        );
         c.learn.episode_limit = 7;
         let seven = last(&c);
         let steps = seven.transitions / c.learn.envs as u64;
