@@ -260,18 +260,37 @@ impl CpuBackend {
 impl CpuBackend {
     fn q_of(&self, beliefs: &[SparseBelief], out: &mut [f32]) {
         let na = self.game.joint_actions;
-        let theta = &self.theta;
+        // The initial belief spans nearly every joint state and is the same in every
+        // environment: its Q is summed once (in the same order, so bit for bit the same).
+        let initial = beliefs.iter().any(|b| b.initial).then(|| {
+            let mut q = vec![0.0; na];
+            self.q_one(
+                &SparseBelief {
+                    initial: true,
+                    ..Default::default()
+                },
+                &mut q,
+            );
+            q
+        });
         out.par_chunks_mut(na)
             .zip(beliefs.par_iter())
-            .for_each(|(q, b)| {
-                q.fill(0.0);
-                self.for_each_entry(b, |x, p| {
-                    let row = &theta[x * na..(x + 1) * na];
-                    for (qu, &t) in q.iter_mut().zip(row) {
-                        *qu += p * t;
-                    }
-                });
+            .for_each(|(q, b)| match (&initial, b.initial) {
+                (Some(qi), true) => q.copy_from_slice(qi),
+                _ => self.q_one(b, q),
             });
+    }
+
+    fn q_one(&self, b: &SparseBelief, q: &mut [f32]) {
+        let na = self.game.joint_actions;
+        let theta = &self.theta;
+        q.fill(0.0);
+        self.for_each_entry(b, |x, p| {
+            let row = &theta[x * na..(x + 1) * na];
+            for (qu, &t) in q.iter_mut().zip(row) {
+                *qu += p * t;
+            }
+        });
     }
 
     fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport {

@@ -129,8 +129,12 @@ impl Envs {
             self.near
                 .par_iter_mut()
                 .zip(self.keys.par_iter())
-                .for_each_init(Scratch::default, |w, (out, k)| {
+                .zip(done.par_iter())
+                .for_each_init(Scratch::default, |w, ((out, k), &finished)| {
                     out.clear();
+                    if finished {
+                        return;
+                    }
                     out.extend(h.nearest_in(k, m, w).into_iter().map(|n| {
                         let p = h.play(n.slot);
                         (p.action, p.time)
