@@ -46,6 +46,9 @@ pub struct Cli {
     backend: String,
     #[arg(skip)]
     device: std::sync::OnceLock<Device>,
+    /// Set while jobs run side by side, whose own bars would overwrite each other.
+    #[arg(skip)]
+    bars_hidden: std::sync::atomic::AtomicBool,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -338,6 +341,14 @@ pub(crate) fn game_of(cfg: &Config) -> Result<Arc<TeamGame>> {
 }
 
 pub(crate) fn bar(cli: &Cli, len: u64, what: &str) -> ProgressBar {
+    if cli.bars_hidden.load(std::sync::atomic::Ordering::Relaxed) {
+        return ProgressBar::hidden();
+    }
+    bar_forced(cli, len, what)
+}
+
+/// A bar even while `hide_bars` is set (the one bar over side-by-side jobs).
+pub(crate) fn bar_forced(cli: &Cli, len: u64, what: &str) -> ProgressBar {
     if cli.quiet || cli.json {
         return ProgressBar::hidden();
     }
@@ -351,6 +362,13 @@ pub(crate) fn bar(cli: &Cli, len: u64, what: &str) -> ProgressBar {
     );
     pb.set_prefix(what.to_string());
     pb
+}
+
+impl Cli {
+    pub(crate) fn hide_bars(&self) {
+        self.bars_hidden
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+    }
 }
 
 fn scenarios(cli: &Cli) -> Result<()> {

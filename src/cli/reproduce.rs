@@ -2,11 +2,14 @@
 //! beside the paper's) and Figure 3 (total reward during learning, CAQL and No-Coord).
 
 use super::plot::{Series, draw_both};
-use super::{Cli, eval_stats, game_of, train_run};
+use super::{Cli, bar_forced, device, eval_stats, game_of, train_run};
 use anyhow::Result;
+use caql::backend::Device;
 use caql::config::{Config, Method};
 use caql::error::Error;
 use caql::scenario;
+use indicatif::ProgressBar;
+use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -17,22 +20,32 @@ const QUICK: [&str; 3] = [
     "eval.horizon=100",
 ];
 
+/// One (scenario, method) pair: trained, then evaluated.
+struct Job {
+    sc: &'static scenario::Scenario,
+    method: Method,
+    cfg: Config,
+}
+
+struct Done {
+    stats: caql::learn::train::EvalStats,
+    transitions: u64,
+    train_s: f64,
+    curve: Vec<caql::learn::train::CurveRow>,
+}
+
 pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<()> {
     for id in only {
         if scenario::find(id).is_none() {
             return Err(Error::invalid("--scenarios", format!("unknown scenario '{id}'")).into());
         }
     }
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let started = std::time::Instant::now();
-    let mut rows = Vec::new();
+    // Every config must parse before anything starts.
+    let mut jobs = Vec::new();
     for sc in &scenario::SCENARIOS {
-        let (id, text) = (sc.id, sc.config);
-        if !only.is_empty() && !only.iter().any(|o| o == id) {
+        if !only.is_empty() && !only.iter().any(|o| o == sc.id) {
             continue;
         }
-        let mut curves = Vec::new();
-        let mut results = serde_json::Map::new();
         for method in Method::ALL {
             let mut set: Vec<String> = if quick {
                 QUICK.iter().map(|s| s.to_string()).collect()
@@ -40,52 +53,92 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
                 Vec::new()
             };
             set.push(format!("learn.method=\"{}\"", method.name()));
-            let cfg = Config::from_text(Some(text), &format!("configs/{id}.toml"), &set)?;
-            let game = game_of(&cfg)?;
-            let t0 = std::time::Instant::now();
-            let run_dir = out.join("runs").join(format!("{id}-{}", method.name()));
-            let trained = train_run(cli, &cfg, &run_dir, true, false)?;
-            let train_s = t0.elapsed().as_secs_f64();
-            let stats = eval_stats(
-                cli,
-                &cfg,
-                &game,
-                method,
-                &trained.theta,
-                &trained.history,
-                trained.transitions,
-            )?;
-            if !cli.quiet && !cli.json {
-                eprintln!(
-                    "{:<9} {:<9} return {:>7.3} ± {:>6.3}  success {:>6.2}%  coordination {:>5.1}%  ({:.0}s learning, {:.0}s total)",
-                    sc.label,
-                    method.name(),
-                    stats.mean_return,
-                    stats.std_return,
-                    100.0 * stats.success,
-                    100.0 * stats.coordination,
-                    train_s,
-                    t0.elapsed().as_secs_f64()
-                );
-            }
-            results.insert(method.name().into(), serde_json::json!({"stats": stats, "transitions": trained.transitions, "train_s": train_s}));
-            if matches!(method, Method::Caql | Method::NoCoord) {
-                curves.push((method, trained.curve.clone()));
+            let cfg = Config::from_text(Some(sc.config), &format!("configs/{}.toml", sc.id), &set)?;
+            jobs.push(Job { sc, method, cfg });
+        }
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let started = std::time::Instant::now();
+    // On the CPU the jobs run side by side, one per worker thread: each job's own parallel
+    // loops are too fine-grained to keep the cores busy. Results do not depend on the order.
+    let side_by_side = matches!(device(cli)?, Device::Cpu);
+    let pb = if side_by_side {
+        cli.hide_bars();
+        bar_forced(cli, jobs.len() as u64, "reproduce")
+    } else {
+        ProgressBar::hidden()
+    };
+    let run = |job: &Job| -> Result<Done> {
+        let (sc, method, cfg) = (job.sc, job.method, &job.cfg);
+        let game = game_of(cfg)?;
+        let t0 = std::time::Instant::now();
+        let run_dir = out
+            .join("runs")
+            .join(format!("{}-{}", sc.id, method.name()));
+        let trained = train_run(cli, cfg, &run_dir, true, false)?;
+        let train_s = t0.elapsed().as_secs_f64();
+        let stats = eval_stats(
+            cli,
+            cfg,
+            &game,
+            method,
+            &trained.theta,
+            &trained.history,
+            trained.transitions,
+        )?;
+        if !cli.quiet && !cli.json {
+            pb.println(format!(
+                "{:<9} {:<9} return {:>7.3} ± {:>6.3}  success {:>6.2}%  coordination {:>5.1}%  ({:.0}s learning, {:.0}s total)",
+                sc.label,
+                method.name(),
+                stats.mean_return,
+                stats.std_return,
+                100.0 * stats.success,
+                100.0 * stats.coordination,
+                train_s,
+                t0.elapsed().as_secs_f64()
+            ));
+        }
+        pb.inc(1);
+        Ok(Done {
+            stats,
+            transitions: trained.transitions,
+            train_s,
+            curve: trained.curve,
+        })
+    };
+    let done: Vec<Done> = if side_by_side {
+        jobs.par_iter()
+            .with_max_len(1)
+            .map(run)
+            .collect::<Result<_>>()?
+    } else {
+        jobs.iter().map(run).collect::<Result<_>>()?
+    };
+    pb.finish_and_clear();
+    let mut rows = Vec::new();
+    for (group, results) in jobs
+        .chunks(Method::ALL.len())
+        .zip(done.chunks(Method::ALL.len()))
+    {
+        let sc = group[0].sc;
+        let mut table = serde_json::Map::new();
+        let mut series = Vec::new();
+        for (job, d) in group.iter().zip(results) {
+            table.insert(job.method.name().into(), serde_json::json!({"stats": d.stats, "transitions": d.transitions, "train_s": d.train_s}));
+            if matches!(job.method, Method::Caql | Method::NoCoord) {
+                series.push(Series::single(job.method.name(), &d.curve));
             }
         }
-        let series: Vec<Series> = curves
-            .iter()
-            .map(|(m, rows)| Series::single(m.name(), rows))
-            .collect();
         draw_both(
-            &out.join(format!("fig3-{id}")),
+            &out.join(format!("fig3-{}", sc.id)),
             &format!("{}: total reward during learning", sc.label),
             &series,
         )?;
-        rows.push(serde_json::json!({"id": id, "label": sc.label, "results": results, "paper": {"caql": {"return": sc.paper.0.0, "success": sc.paper.0.1}, "no-coord": {"return": sc.paper.1.0, "success": sc.paper.1.1}}}));
+        rows.push(serde_json::json!({"id": sc.id, "label": sc.label, "results": table, "paper": {"caql": {"return": sc.paper.0.0, "success": sc.paper.0.1}, "no-coord": {"return": sc.paper.1.0, "success": sc.paper.1.1}}}));
     }
     let wall = started.elapsed().as_secs_f64();
-    let doc = serde_json::json!({"quick": quick, "wall_s": wall, "threads": rayon::current_num_threads(), "scenarios": rows});
+    let doc = serde_json::json!({"quick": quick, "wall_s": wall, "threads": rayon::current_num_threads(), "side_by_side": side_by_side, "scenarios": rows});
     caql::checkpoint::write_atomic(
         &out.join("table1.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
