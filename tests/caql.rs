@@ -1958,6 +1958,59 @@ mod resume {
         }
     }
 
+    /// Table I without its timings: the figures must not depend on how the jobs were spread.
+    fn table_without_times(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(m) => {
+                m.retain(|k, _| !matches!(k.as_str(), "wall_s" | "train_s" | "threads"));
+                m.values_mut().for_each(table_without_times);
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(table_without_times),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn reproduce_side_by_side_matches_one_job_at_a_time() {
+        let dir = scratch("repro");
+        let mut tables = Vec::new();
+        for threads in ["1", "2"] {
+            let out = dir.join(threads);
+            let st = Command::new(env!("CARGO_BIN_EXE_caql"))
+                .args(["--quiet", "--backend", "cpu", "--threads", threads])
+                .args(["reproduce", "--scenarios", "isr,mit", "--set"])
+                .args(["learn.transitions=4000", "--set", "eval.trials=40"])
+                .args(["--set", "eval.horizon=60", "--set", "abap.history=500"])
+                .arg("-o")
+                .arg(&out)
+                .status()
+                .unwrap();
+            assert!(st.success());
+            let text = std::fs::read_to_string(out.join("table1.json")).unwrap();
+            let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!(v["scenarios"].as_array().unwrap().len(), 2);
+            assert!(out.join("fig3-mit.svg").exists());
+            table_without_times(&mut v);
+            tables.push(v);
+        }
+        assert_eq!(tables[0], tables[1], "1 thread vs 2 threads");
+        let (code, _, err) = {
+            let o = caql_cmd()
+                .args(["reproduce", "--set", "learn.method=\"central\"", "-o"])
+                .arg(dir.join("bad"))
+                .output()
+                .unwrap();
+            (
+                o.status.code(),
+                o.stdout,
+                String::from_utf8_lossy(&o.stderr).into_owned(),
+            )
+        };
+        assert_eq!(code, Some(2), "{err}");
+        assert!(err.contains("learn.method"), "{err}");
+        assert!(!dir.join("bad").exists(), "nothing written on bad input");
+    }
+
     #[test]
     fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
         let dir = scratch("sigint");

@@ -115,6 +115,9 @@ enum Cmd {
         /// Only these scenario ids (default: all six).
         #[arg(long, value_delimiter = ',')]
         scenarios: Vec<String>,
+        /// Override a config key in every run, after `--quick`'s sizes (repeatable).
+        #[arg(long = "set")]
+        set: Vec<String>,
     },
     /// Learning curves of runs (mean and band over seeds of each scenario and method).
     Plot {
@@ -272,7 +275,8 @@ fn dispatch(cli: &Cli) -> Result<()> {
             quick,
             out,
             scenarios,
-        } => reproduce::reproduce(cli, *quick, out, scenarios),
+            set,
+        } => reproduce::reproduce(cli, *quick, out, scenarios, set),
         Cmd::Sweep {
             scenarios,
             methods,

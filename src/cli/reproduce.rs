@@ -34,11 +34,23 @@ struct Done {
     curve: Vec<caql::learn::train::CurveRow>,
 }
 
-pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<()> {
+pub fn reproduce(
+    cli: &Cli,
+    quick: bool,
+    out: &Path,
+    only: &[String],
+    extra: &[String],
+) -> Result<()> {
     for id in only {
         if scenario::find(id).is_none() {
             return Err(Error::invalid("--scenarios", format!("unknown scenario '{id}'")).into());
         }
+    }
+    if extra
+        .iter()
+        .any(|kv| kv.trim_start().starts_with("learn.method"))
+    {
+        return Err(Error::invalid("--set learn.method", "reproduce runs every method").into());
     }
     // Every config must parse before anything starts.
     let mut jobs = Vec::new();
@@ -52,6 +64,7 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
             } else {
                 Vec::new()
             };
+            set.extend(extra.iter().cloned());
             set.push(format!("learn.method=\"{}\"", method.name()));
             let cfg = Config::from_text(Some(sc.config), &format!("configs/{}.toml", sc.id), &set)?;
             jobs.push(Job { sc, method, cfg });
@@ -67,6 +80,14 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
         bar_forced(cli, jobs.len() as u64, "reproduce")
     } else {
         ProgressBar::hidden()
+    };
+    // A bar hides itself off a terminal, and its println with it.
+    let say = |line: String| {
+        if pb.is_hidden() {
+            eprintln!("{line}");
+        } else {
+            pb.println(line);
+        }
     };
     let run = |job: &Job| -> Result<Done> {
         let (sc, method, cfg) = (job.sc, job.method, &job.cfg);
@@ -87,7 +108,7 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
             trained.transitions,
         )?;
         if !cli.quiet && !cli.json {
-            pb.println(format!(
+            say(format!(
                 "{:<9} {:<9} return {:>7.3} ± {:>6.3}  success {:>6.2}%  coordination {:>5.1}%  ({:.0}s learning, {:.0}s total)",
                 sc.label,
                 method.name(),
@@ -138,7 +159,7 @@ pub fn reproduce(cli: &Cli, quick: bool, out: &Path, only: &[String]) -> Result<
         rows.push(serde_json::json!({"id": sc.id, "label": sc.label, "results": table, "paper": {"caql": {"return": sc.paper.0.0, "success": sc.paper.0.1}, "no-coord": {"return": sc.paper.1.0, "success": sc.paper.1.1}}}));
     }
     let wall = started.elapsed().as_secs_f64();
-    let doc = serde_json::json!({"quick": quick, "wall_s": wall, "threads": rayon::current_num_threads(), "side_by_side": side_by_side, "scenarios": rows});
+    let doc = serde_json::json!({"quick": quick, "wall_s": wall, "threads": rayon::current_num_threads(), "side_by_side": side_by_side, "set": extra, "scenarios": rows});
     caql::checkpoint::write_atomic(
         &out.join("table1.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
@@ -159,13 +180,24 @@ fn table_md(doc: &serde_json::Value) -> String {
         s,
         "Mean discounted return ± std (success %). Paper's figures in the last two columns."
     );
+    let set: Vec<&str> = doc["set"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|v| v.as_str())
+        .collect();
     let _ = writeln!(
         s,
-        "{} run, wall time {:.0} s on {} threads.\n",
+        "{} run{}, wall time {:.0} s on {} threads.\n",
         if doc["quick"].as_bool() == Some(true) {
             "Quick"
         } else {
             "Full"
+        },
+        if set.is_empty() {
+            String::new()
+        } else {
+            format!(" with --set {}", set.join(", "))
         },
         doc["wall_s"].as_f64().unwrap_or(0.0),
         doc["threads"]
