@@ -2012,6 +2012,33 @@ mod resume {
     }
 
     #[test]
+    fn sweep_runs_every_seed_and_reports_them() {
+        let dir = scratch("sweep");
+        let o = caql_cmd()
+            .args(["sweep", "--scenarios", "isr", "--methods", "caql,qmdp"])
+            .args(["--seeds", "1,2,3", "--jobs", "2", "--set", "learn.transitions=2000"])
+            .args(["--set", "eval.trials=10", "--set", "eval.horizon=30", "--out"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        for m in ["caql", "qmdp"] {
+            for seed in 1..=3 {
+                let run = dir.join(format!("isr-{m}-s{seed}"));
+                assert!(run.join("eval.json").exists(), "{}", run.display());
+            }
+        }
+        let table = std::fs::read_to_string(dir.join("table1.md")).unwrap();
+        assert!(table.contains("ISR*"), "{table}");
+        let bad = caql_cmd()
+            .args(["sweep", "--jobs", "0", "--out"])
+            .arg(dir.join("bad"))
+            .output()
+            .unwrap();
+        assert_eq!(bad.status.code(), Some(2));
+    }
+
+    #[test]
     fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
         let dir = scratch("sigint");
         let set = [

@@ -142,7 +142,7 @@ enum Cmd {
         methods: Vec<String>,
         #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
         seeds: Vec<u64>,
-        /// Runs at once on this machine (default: one per two cores).
+        /// Runs at once on this machine (default: one per core, each on one thread).
         #[arg(long)]
         jobs: Option<usize>,
         #[arg(long = "set")]

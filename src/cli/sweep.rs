@@ -120,43 +120,45 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
         );
         return Ok(());
     }
+    // One single-threaded run per core: a run's own parallel loops are too fine-grained to
+    // keep two cores busy, and results do not depend on the number of threads.
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
-    let parallel = a.jobs.unwrap_or((cores / 2).max(1));
+    let parallel = a.jobs.unwrap_or(cores).min(jobs.len());
     let threads = (cores / parallel).max(1).to_string();
     let pb = bar(cli, jobs.len() as u64, "sweep");
-    let mut failed = Vec::new();
-    for batch in jobs.chunks(parallel) {
-        let handles: Vec<_> = batch
-            .iter()
-            .map(|j| {
-                let (train, eval, dir) = (j.train.clone(), j.eval.clone(), j.dir.clone());
-                let threads = threads.clone();
-                std::thread::spawn(move || -> std::result::Result<(), String> {
-                    for cmd in [train, eval] {
-                        let out = Command::new(&cmd[0])
-                            .args(["--threads", &threads])
-                            .args(&cmd[1..])
-                            .output()
-                            .map_err(|e| format!("{}: {e}", dir.display()))?;
-                        if !out.status.success() {
-                            return Err(format!(
-                                "{}: {}",
-                                dir.display(),
-                                String::from_utf8_lossy(&out.stderr).trim()
-                            ));
-                        }
-                    }
-                    Ok(())
-                })
-            })
-            .collect();
-        for h in handles {
-            if let Err(e) = h.join().expect("sweep worker") {
-                failed.push(e);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::Mutex::new(Vec::new());
+    let one = |j: &Job| -> std::result::Result<(), String> {
+        for cmd in [&j.train, &j.eval] {
+            let out = Command::new(&cmd[0])
+                .args(["--threads", &threads])
+                .args(&cmd[1..])
+                .output()
+                .map_err(|e| format!("{}: {e}", j.dir.display()))?;
+            if !out.status.success() {
+                return Err(format!(
+                    "{}: {}",
+                    j.dir.display(),
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ));
             }
-            pb.inc(1);
         }
-    }
+        Ok(())
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..parallel {
+            scope.spawn(|| {
+                while let Some(j) = jobs.get(next.fetch_add(1, std::sync::atomic::Ordering::SeqCst))
+                {
+                    if let Err(e) = one(j) {
+                        failed.lock().expect("sweep worker").push(e);
+                    }
+                    pb.inc(1);
+                }
+            });
+        }
+    });
+    let failed = failed.into_inner().expect("sweep worker");
     pb.finish_and_clear();
     if !failed.is_empty() {
         return Err(super::Failed(format!(
