@@ -2016,8 +2016,21 @@ mod resume {
         let dir = scratch("sweep");
         let o = caql_cmd()
             .args(["sweep", "--scenarios", "isr", "--methods", "caql,qmdp"])
-            .args(["--seeds", "1,2,3", "--jobs", "2", "--set", "learn.transitions=2000"])
-            .args(["--set", "eval.trials=10", "--set", "eval.horizon=30", "--out"])
+            .args([
+                "--seeds",
+                "1,2,3",
+                "--jobs",
+                "2",
+                "--set",
+                "learn.transitions=2000",
+            ])
+            .args([
+                "--set",
+                "eval.trials=10",
+                "--set",
+                "eval.horizon=30",
+                "--out",
+            ])
             .arg(&dir)
             .output()
             .unwrap();

@@ -29,6 +29,9 @@ struct Job {
 
 struct Done {
     stats: caql::learn::train::EvalStats,
+    /// CAQL's run only: No-Coord's and Central's rules on CAQL's own theta and D_t, which
+    /// separate what ABAP's coordination is worth from what learning produced.
+    same_theta: Vec<(Method, caql::learn::train::EvalStats)>,
     transitions: u64,
     train_s: f64,
     curve: Vec<caql::learn::train::CurveRow>,
@@ -107,6 +110,21 @@ pub fn reproduce(
             &trained.history,
             trained.transitions,
         )?;
+        let mut same_theta = Vec::new();
+        if method == Method::Caql {
+            for rule in [Method::NoCoord, Method::Central] {
+                let st = eval_stats(
+                    cli,
+                    cfg,
+                    &game,
+                    rule,
+                    &trained.theta,
+                    &trained.history,
+                    trained.transitions,
+                )?;
+                same_theta.push((rule, st));
+            }
+        }
         if !cli.quiet && !cli.json {
             say(format!(
                 "{:<9} {:<9} return {:>7.3} ± {:>6.3}  success {:>6.2}%  coordination {:>5.1}%  ({:.0}s learning, {:.0}s total)",
@@ -123,6 +141,7 @@ pub fn reproduce(
         pb.inc(1);
         Ok(Done {
             stats,
+            same_theta,
             transitions: trained.transitions,
             train_s,
             curve: trained.curve,
@@ -146,7 +165,16 @@ pub fn reproduce(
         let mut table = serde_json::Map::new();
         let mut series = Vec::new();
         for (job, d) in group.iter().zip(results) {
-            table.insert(job.method.name().into(), serde_json::json!({"stats": d.stats, "transitions": d.transitions, "train_s": d.train_s}));
+            let mut cell = serde_json::json!({"stats": d.stats, "transitions": d.transitions, "train_s": d.train_s});
+            if !d.same_theta.is_empty() {
+                let rules: serde_json::Map<_, _> = d
+                    .same_theta
+                    .iter()
+                    .map(|(m, st)| (m.name().to_string(), serde_json::json!(st)))
+                    .collect();
+                cell["rules_on_this_theta"] = rules.into();
+            }
+            table.insert(job.method.name().into(), cell);
             if matches!(job.method, Method::Caql | Method::NoCoord) {
                 series.push(Series::single(job.method.name(), &d.curve));
             }
@@ -235,6 +263,40 @@ fn table_md(doc: &serde_json::Value) -> String {
             cell("qmdp"),
             paper("caql"),
             paper("no-coord")
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nEach rule on CAQL's own theta, history and D_t (the columns above each learnt their own):\n"
+    );
+    let _ = writeln!(
+        s,
+        "| Env. | ABAP (CAQL) | No-Coord's rule | Central's rule | ABAP - No-Coord's rule |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    let fmt = |st: &serde_json::Value| {
+        format!(
+            "{:.3} ± {:.3} ({:.2}%)",
+            st["mean_return"].as_f64().unwrap_or(f64::NAN),
+            st["std_return"].as_f64().unwrap_or(f64::NAN),
+            100.0 * st["success"].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    for r in doc["scenarios"].as_array().into_iter().flatten() {
+        let caql = &r["results"]["caql"];
+        let rules = &caql["rules_on_this_theta"];
+        let gap = caql["stats"]["mean_return"].as_f64().unwrap_or(f64::NAN)
+            - rules["no-coord"]["mean_return"]
+                .as_f64()
+                .unwrap_or(f64::NAN);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {:+.3} |",
+            r["label"].as_str().unwrap_or("?"),
+            fmt(&caql["stats"]),
+            fmt(&rules["no-coord"]),
+            fmt(&rules["central"]),
+            gap
         );
     }
     s
