@@ -1983,9 +1983,9 @@ mod resume {
                 .args(["--set", "eval.horizon=60", "--set", "abap.history=500"])
                 .arg("-o")
                 .arg(&out)
-                .status()
+                .output()
                 .unwrap();
-            assert!(st.success());
+            assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
             let text = std::fs::read_to_string(out.join("table1.json")).unwrap();
             let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
             assert_eq!(v["scenarios"].as_array().unwrap().len(), 2);
