@@ -1985,7 +1985,11 @@ mod resume {
                 .arg(&out)
                 .output()
                 .unwrap();
-            assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+            assert!(
+                st.status.success(),
+                "{}",
+                String::from_utf8_lossy(&st.stderr)
+            );
             let text = std::fs::read_to_string(out.join("table1.json")).unwrap();
             let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
             assert_eq!(v["scenarios"].as_array().unwrap().len(), 2);
