@@ -1998,18 +1998,12 @@ mod resume {
             tables.push(v);
         }
         assert_eq!(tables[0], tables[1], "1 thread vs 2 threads");
-        let (code, _, err) = {
-            let o = caql_cmd()
-                .args(["reproduce", "--set", "learn.method=\"central\"", "-o"])
-                .arg(dir.join("bad"))
-                .output()
-                .unwrap();
-            (
-                o.status.code(),
-                o.stdout,
-                String::from_utf8_lossy(&o.stderr).into_owned(),
-            )
-        };
+        let o = caql_cmd()
+            .args(["reproduce", "--set", "learn.method=\"central\"", "-o"])
+            .arg(dir.join("bad"))
+            .output()
+            .unwrap();
+        let (code, err) = (o.status.code(), String::from_utf8_lossy(&o.stderr));
         assert_eq!(code, Some(2), "{err}");
         assert!(err.contains("learn.method"), "{err}");
         assert!(!dir.join("bad").exists(), "nothing written on bad input");

@@ -202,6 +202,16 @@ pub fn reproduce(
     Ok(())
 }
 
+/// "return ± std (success %)" of one `EvalStats` as JSON.
+fn stats_cell(st: &serde_json::Value) -> String {
+    format!(
+        "{:.3} ± {:.3} ({:.2}%)",
+        st["mean_return"].as_f64().unwrap_or(f64::NAN),
+        st["std_return"].as_f64().unwrap_or(f64::NAN),
+        100.0 * st["success"].as_f64().unwrap_or(f64::NAN)
+    )
+}
+
 fn table_md(doc: &serde_json::Value) -> String {
     let mut s = String::new();
     let _ = writeln!(
@@ -236,15 +246,7 @@ fn table_md(doc: &serde_json::Value) -> String {
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for r in doc["scenarios"].as_array().into_iter().flatten() {
-        let cell = |m: &str| {
-            let st = &r["results"][m]["stats"];
-            format!(
-                "{:.3} ± {:.3} ({:.2}%)",
-                st["mean_return"].as_f64().unwrap_or(f64::NAN),
-                st["std_return"].as_f64().unwrap_or(f64::NAN),
-                100.0 * st["success"].as_f64().unwrap_or(f64::NAN)
-            )
-        };
+        let cell = |m: &str| stats_cell(&r["results"][m]["stats"]);
         let paper = |m: &str| {
             format!(
                 "{:.3} ({:.2}%)",
@@ -274,14 +276,6 @@ fn table_md(doc: &serde_json::Value) -> String {
         "| Env. | ABAP (CAQL) | No-Coord's rule | Central's rule | ABAP - No-Coord's rule |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|");
-    let fmt = |st: &serde_json::Value| {
-        format!(
-            "{:.3} ± {:.3} ({:.2}%)",
-            st["mean_return"].as_f64().unwrap_or(f64::NAN),
-            st["std_return"].as_f64().unwrap_or(f64::NAN),
-            100.0 * st["success"].as_f64().unwrap_or(f64::NAN)
-        )
-    };
     for r in doc["scenarios"].as_array().into_iter().flatten() {
         let caql = &r["results"]["caql"];
         let rules = &caql["rules_on_this_theta"];
@@ -293,9 +287,9 @@ fn table_md(doc: &serde_json::Value) -> String {
             s,
             "| {} | {} | {} | {} | {:+.3} |",
             r["label"].as_str().unwrap_or("?"),
-            fmt(&caql["stats"]),
-            fmt(&rules["no-coord"]),
-            fmt(&rules["central"]),
+            stats_cell(&caql["stats"]),
+            stats_cell(&rules["no-coord"]),
+            stats_cell(&rules["central"]),
             gap
         );
     }
