@@ -1012,6 +1012,42 @@ mod learning {
     }
 
     #[test]
+    fn evaluation_counts_the_trials_whose_first_move_collides() {
+        // ISR*'s robot B starts right behind A, as on every shipped map.
+        let map = scenario::load_map("isr").unwrap();
+        let g = Arc::new(TeamGame::new(map, 2, CAMERA, 0.95, 1 << 30).unwrap());
+        let c = cfg(Method::Central);
+        let start = g.decode(g.start_state());
+        let na = g.joint_actions;
+        let colliding = (0..na).find(|&u| g.collides(&start, u));
+        let safe = (0..na).find(|&u| !g.collides(&start, u)).unwrap();
+        let colliding = colliding.expect("B starts one move behind A");
+        // A theta whose argmax is `u` at every belief: Central plays it on every first step.
+        let first = |u: usize| {
+            let theta: Vec<f32> = (0..g.joint_states * na)
+                .map(|i| if i % na == u { 10.0 } else { 0.0 })
+                .collect();
+            let h = History::new(1, Metric::L2);
+            let s = train::evaluate(
+                &c,
+                &g,
+                Method::Central,
+                &theta,
+                &h,
+                0,
+                &Device::Cpu,
+                &mut |_, _| {},
+            );
+            s.unwrap()
+        };
+        let bad = first(colliding);
+        assert_eq!(bad.first_step_collisions, 1.0, "{bad:?}");
+        assert!(bad.collisions_per_trial >= 1.0, "{bad:?}");
+        let good = first(safe);
+        assert_eq!(good.first_step_collisions, 0.0, "{good:?}");
+    }
+
+    #[test]
     fn qmdp_reaches_the_goal_on_a_small_map() {
         let g = game(2, CAMERA);
         let c = cfg(Method::Qmdp);

@@ -278,6 +278,10 @@ pub struct EvalStats {
     pub success: f64,
     pub coordination: f64,
     pub collisions_per_trial: f64,
+    /// Share of trials whose first joint action collides: the move made blind, at the initial
+    /// belief, where the Q-values of every joint action lie close together.
+    #[serde(default)]
+    pub first_step_collisions: f64,
 }
 
 /// The paper's protocol: exploration off, `trials` independent trials of `horizon` steps from
@@ -303,6 +307,7 @@ pub fn evaluate(
     let mut hist = history.clone();
     let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
         (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
+    let mut first_collisions = 0u64;
     let mut first = 0;
     let mut clock = learnt_t;
     while first < ev.trials {
@@ -314,7 +319,7 @@ pub fn evaluate(
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];
         let mut disc = 1.0;
-        for _ in 0..ev.horizon {
+        for k in 0..ev.horizon {
             let s = envs.step(
                 cfg,
                 method,
@@ -328,6 +333,9 @@ pub fn evaluate(
             clock += 1;
             coord += s.coordinated;
             collisions += s.collisions;
+            if k == 0 {
+                first_collisions += s.collisions;
+            }
             steps += done.iter().filter(|d| !**d).count() as u64;
             for i in 0..b {
                 if !done[i] {
@@ -357,6 +365,7 @@ pub fn evaluate(
         success: successes as f64 / n,
         coordination: coord as f64 / steps.max(1) as f64,
         collisions_per_trial: collisions as f64 / n,
+        first_step_collisions: first_collisions as f64 / n,
     })
 }
 
