@@ -317,7 +317,11 @@ fn small_map() -> Map {
 }
 
 fn game(robots: usize, sensing: Sensing) -> Arc<TeamGame> {
-    Arc::new(TeamGame::new(small_map(), robots, sensing, 0.95, 1 << 30).unwrap())
+    game_on(small_map(), robots, sensing)
+}
+
+fn game_on(map: Map, robots: usize, sensing: Sensing) -> Arc<TeamGame> {
+    Arc::new(TeamGame::new(map, robots, sensing, 0.95, 1 << 30).unwrap())
 }
 
 const CAMERA: Sensing = Sensing::Camera {
@@ -1014,21 +1018,21 @@ mod learning {
     #[test]
     fn evaluation_counts_the_trials_whose_first_move_collides() {
         // ISR*'s robot B starts right behind A, as on every shipped map.
-        let map = scenario::load_map("isr").unwrap();
-        let g = Arc::new(TeamGame::new(map, 2, CAMERA, 0.95, 1 << 30).unwrap());
+        let g = game_on(scenario::load_map("isr").unwrap(), 2, CAMERA);
         let c = cfg(Method::Central);
         let start = g.decode(g.start_state());
         let na = g.joint_actions;
-        let colliding = (0..na).find(|&u| g.collides(&start, u));
+        let colliding = (0..na)
+            .find(|&u| g.collides(&start, u))
+            .expect("B starts one move behind A");
         let safe = (0..na).find(|&u| !g.collides(&start, u)).unwrap();
-        let colliding = colliding.expect("B starts one move behind A");
         // A theta whose argmax is `u` at every belief: Central plays it on every first step.
         let first = |u: usize| {
             let theta: Vec<f32> = (0..g.joint_states * na)
                 .map(|i| if i % na == u { 10.0 } else { 0.0 })
                 .collect();
             let h = History::new(1, Metric::L2);
-            let s = train::evaluate(
+            train::evaluate(
                 &c,
                 &g,
                 Method::Central,
@@ -1037,8 +1041,8 @@ mod learning {
                 0,
                 &Device::Cpu,
                 &mut |_, _| {},
-            );
-            s.unwrap()
+            )
+            .unwrap()
         };
         let bad = first(colliding);
         assert_eq!(bad.first_step_collisions, 1.0, "{bad:?}");
@@ -1442,8 +1446,7 @@ mod gpu_kernels {
             .collect();
         v.push(case("small, 3 robots", game(3, CAMERA), 65, 3));
         v.push(case("small, onboard", game(2, Sensing::Onboard), 64, 4));
-        let mit = scenario::load_map("mit").unwrap();
-        let mit = Arc::new(TeamGame::new(mit, 2, CAMERA, 0.95, 1 << 30).unwrap());
+        let mit = game_on(scenario::load_map("mit").unwrap(), 2, CAMERA);
         v.push(case("MIT", mit, 256, 5));
         v
     }
