@@ -220,44 +220,74 @@ impl Config {
         }
     }
 
-    /// As `load`, from a config's text; `origin` names it in errors.
+    /// As `load`, from a config's text; `origin` names it in errors. An error in a value that
+    /// an override set names that `--set`, not the file.
     pub fn from_text(text: Option<&str>, origin: &str, overrides: &[String]) -> Result<Config> {
         let origin = origin.to_string();
         let mut value = toml::Value::try_from(Config::default()).expect("defaults serialise");
+        let typed = |value: &toml::Value, origin: &str| -> Result<Config> {
+            value.clone().try_into().map_err(|e: toml::de::Error| {
+                Error::invalid(origin.to_string(), one_line(&e.to_string()))
+            })
+        };
         if let Some(text) = text {
             let file: toml::Table = text.parse().map_err(|e: toml::de::Error| {
                 Error::invalid(origin.clone(), one_line(&e.to_string()))
             })?;
             merge(&mut value, toml::Value::Table(file), "", &origin)?;
+            typed(&value, &origin)?;
         }
+        let mut overridden = Vec::new();
         for o in overrides {
             let (key, raw) = o
                 .split_once('=')
                 .ok_or_else(|| Error::invalid("--set", format!("'{o}' is not key=value")))?;
+            let key = key.trim();
             let parsed: toml::Value = format!("v = {raw}")
                 .parse::<toml::Table>()
                 .map(|mut t| t.remove("v").unwrap())
                 .unwrap_or_else(|_| toml::Value::String(raw.to_string()));
             let mut patch = parsed;
-            for part in key.trim().split('.').rev() {
+            for part in key.split('.').rev() {
                 let mut t = toml::Table::new();
                 t.insert(part.to_string(), patch);
                 patch = toml::Value::Table(t);
             }
-            merge(&mut value, patch, "", &format!("--set {key}"))?;
+            let here = format!("--set {key}");
+            merge(&mut value, patch, "", &here)?;
+            typed(&value, &here)?;
+            overridden.push(key.to_string());
         }
-        let cfg: Config = value.try_into().map_err(|e: toml::de::Error| {
-            Error::invalid(origin.clone(), one_line(&e.to_string()))
-        })?;
-        cfg.check(&origin)?;
+        let cfg = typed(&value, &origin)?;
+        if let Err((key, msg)) = cfg.check_values() {
+            return Err(if overridden.iter().any(|k| k == key) {
+                Error::invalid(format!("--set {key}"), msg)
+            } else {
+                Error::invalid(origin, format!("{key}: {msg}"))
+            });
+        }
         Ok(cfg)
     }
 
     /// Range checks, naming the key.
     pub fn check(&self, origin: &str) -> Result<()> {
-        let bad = |key: &str, msg: String| {
-            Err(Error::invalid(origin.to_string(), format!("{key}: {msg}")))
-        };
+        self.check_values()
+            .map_err(|(key, msg)| Error::invalid(origin.to_string(), format!("{key}: {msg}")))
+    }
+
+    /// The first value out of range, as (key, what is wrong).
+    fn check_values(&self) -> std::result::Result<(), (&'static str, String)> {
+        let bad = |key: &'static str, msg: String| Err((key, msg));
+        if self.game.robots == 0 || self.game.robots > crate::model::team::MAX_ROBOTS {
+            return bad(
+                "game.robots",
+                format!(
+                    "must be 1..={}, not {}",
+                    crate::model::team::MAX_ROBOTS,
+                    self.game.robots
+                ),
+            );
+        }
         let l = &self.learn;
         if !(0.0..1.0).contains(&self.game.gamma) {
             return bad(

@@ -3,6 +3,12 @@ use clap::Parser;
 mod cli;
 
 fn main() {
+    // Mesa's device-select Vulkan layer prints a harmless error on every adapter probe where
+    // XDG_RUNTIME_DIR is unset (headless machines, CI); caql picks adapters itself.
+    if std::env::var_os("NODEVICE_SELECT").is_none() {
+        // SAFETY: no other thread exists yet.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
     let args = cli::Cli::parse();
     if let Err((msg, code)) = cli::run(args) {
         eprintln!("caql: {msg}");

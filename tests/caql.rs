@@ -860,6 +860,31 @@ mod config {
     use super::*;
 
     #[test]
+    fn errors_name_the_file_or_the_override_that_gave_the_value() {
+        let file = "[learn]\nalpha0 = -1\n";
+        let e = Config::from_text(Some(file), "c.toml", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("c.toml: learn.alpha0:"), "{e}");
+        let e = Config::from_text(Some(file), "c.toml", &["learn.alpha0=0.4".into()]);
+        assert_eq!(e.unwrap().learn.alpha0, 0.4);
+        for (set, key) in [
+            ("learn.alpha0=-3", "--set learn.alpha0:"),
+            ("learn.envs=-3", "--set learn.envs:"),
+            ("game.robots=9", "--set game.robots:"),
+        ] {
+            let e = Config::from_text(None, "c.toml", &[set.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.starts_with(key), "{set}: {e}");
+        }
+        let e = Config::from_text(Some("[game]\nrobots = 0\n"), "c.toml", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("c.toml: game.robots:"), "{e}");
+    }
+
+    #[test]
     fn unknown_keys_and_wrong_types_are_named() {
         let e = Config::from_text(Some("[learn]\nsede = 3\n"), "c.toml", &[])
             .unwrap_err()
