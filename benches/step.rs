@@ -2,7 +2,7 @@
 //! backend's belief + Q step on MIT, the nearest-play search over a full history, and (with
 //! an adapter) the GPU backend's belief + Q step.
 
-use caql::backend::{Backend, Device, UpdateForm, mask_words};
+use caql::backend::{Device, UpdateForm, mask_words};
 use caql::history::{BeliefKey, History, Metric, Play};
 use caql::model::team::{Sensing, TeamGame};
 use caql::rng::Stream;

@@ -61,24 +61,24 @@ pub fn joint_action(
     let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     // Central and QMDP: one controller, coordination for free.
     if matches!(method, Method::Central | Method::Qmdp) {
-        if let Some((eps, tau)) = explore {
-            if agents[0].uniform() < eps {
-                let mut u = 0;
-                for (i, rng) in agents.iter_mut().enumerate() {
-                    u = space.with_part(u, i, boltzmann(s, i, tau, rng));
-                }
-                return u;
+        if let Some((eps, tau)) = explore
+            && agents[0].uniform() < eps
+        {
+            let mut u = 0;
+            for (i, rng) in agents.iter_mut().enumerate() {
+                u = space.with_part(u, i, boltzmann(s, i, tau, rng));
             }
+            return u;
         }
         return uniform_among(s.q.iter().map(|&v| v == max), &mut agents[0]);
     }
     let mut u = 0u32;
     for (i, rng) in agents.iter_mut().enumerate() {
-        if let Some((eps, tau)) = explore {
-            if rng.uniform() < eps {
-                u = space.with_part(u, i, boltzmann(s, i, tau, rng));
-                continue;
-            }
+        if let Some((eps, tau)) = explore
+            && rng.uniform() < eps
+        {
+            u = space.with_part(u, i, boltzmann(s, i, tau, rng));
+            continue;
         }
         let a = match method {
             Method::Caql => bap::bap(

@@ -117,13 +117,13 @@ impl Map {
             at,
             exits,
         };
-        if let Some(g) = map.declare {
-            if g >= cells {
-                return Err(format!(
-                    "declare cell {g} is outside the map (cells 0..{})",
-                    cells - 1
-                ));
-            }
+        if let Some(g) = map.declare
+            && g >= cells
+        {
+            return Err(format!(
+                "declare cell {g} is outside the map (cells 0..{})",
+                cells - 1
+            ));
         }
         map.check_robots()?;
         Ok(map)
@@ -183,10 +183,10 @@ impl Map {
     pub fn neighbours(&self, c: usize) -> Vec<usize> {
         let mut v: Vec<usize> = Vec::with_capacity(4);
         for d in 0..4 {
-            if let Some(n) = self.next(c, d) {
-                if !v.contains(&n) {
-                    v.push(n);
-                }
+            if let Some(n) = self.next(c, d)
+                && !v.contains(&n)
+            {
+                v.push(n);
             }
         }
         v
@@ -517,13 +517,13 @@ impl Map {
             while let Some(c) = queue.pop_front() {
                 let (x, y) = pos[c].unwrap();
                 for (d, &(dx, dy)) in step.iter().enumerate() {
-                    if let Some(n) = self.next(c, d) {
-                        if pos[n].is_none() {
-                            let p = free_near(&used, (x + dx, y + dy));
-                            used.insert(p);
-                            pos[n] = Some(p);
-                            queue.push_back(n);
-                        }
+                    if let Some(n) = self.next(c, d)
+                        && pos[n].is_none()
+                    {
+                        let p = free_near(&used, (x + dx, y + dy));
+                        used.insert(p);
+                        pos[n] = Some(p);
+                        queue.push_back(n);
                     }
                 }
             }

@@ -349,7 +349,7 @@ impl<'a> Parser<'a> {
         if self.next_is_number() {
             let (line, col) = self.here();
             let v = self.number("a count")?;
-            if v.fract() != 0.0 || v < 1.0 || v > 1e7 {
+            if v.fract() != 0.0 || !(1.0..=1e7).contains(&v) {
                 return Err(self.err_at(
                     line,
                     col,
