@@ -1077,6 +1077,53 @@ mod learning {
     }
 
     #[test]
+    fn evaluation_counts_the_failed_trials_that_stall() {
+        let g = game(2, CAMERA);
+        let na = g.joint_actions;
+        let start = g.decode(g.start_state());
+        let stays = |u: usize| {
+            !g.collides(&start, u)
+                && (0..2).all(|r| {
+                    let m = g.robot_moves(start[r], g.action_of(u, r));
+                    m.len == 1 && m.to[0] as usize == start[r]
+                })
+        };
+        let wait = (0..na)
+            .find(|&u| stays(u))
+            .expect("a joint action that waits");
+        let h = History::new(1, Metric::L2);
+        let eval = |method: Method, theta: &[f32]| {
+            train::evaluate(
+                &cfg(method),
+                &g,
+                method,
+                theta,
+                &h,
+                0,
+                &Device::Cpu,
+                &mut |_, _| {},
+            )
+            .unwrap()
+        };
+        // Waiting is the argmax at every belief: every trial sits at the start to the end.
+        let theta: Vec<f32> = (0..g.joint_states * na)
+            .map(|i| if i % na == wait { 10.0 } else { 0.0 })
+            .collect();
+        let stuck = eval(Method::Central, &theta);
+        assert_eq!(
+            (stuck.success, stuck.stalled_failures),
+            (0.0, 1.0),
+            "{stuck:?}"
+        );
+        let q = train::qmdp(&g);
+        let s = eval(Method::Qmdp, &q);
+        assert!(
+            s.stalled_failures <= 1.0 - s.success && s.stalled_failures < 0.05,
+            "{s:?}"
+        );
+    }
+
+    #[test]
     fn qmdp_reaches_the_goal_on_a_small_map() {
         let g = game(2, CAMERA);
         let c = cfg(Method::Qmdp);

@@ -840,7 +840,7 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String], rule: Option<&str>) -> Result
         );
     } else {
         println!(
-            "{} on {}: discounted return {:.3} ± {:.3}, success {:.2}%, coordination {:.1}%, collisions/trial {:.2}, first step colliding {:.2}% ({} trials of {} steps)",
+            "{} on {}: discounted return {:.3} ± {:.3}, success {:.2}%, coordination {:.1}%, collisions/trial {:.2}, first step colliding {:.2}%, failed stalled {:.2}% ({} trials of {} steps)",
             method.name(),
             game.map.name,
             s.mean_return,
@@ -849,6 +849,7 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String], rule: Option<&str>) -> Result
             100.0 * s.coordination,
             s.collisions_per_trial,
             100.0 * s.first_step_collisions,
+            100.0 * s.stalled_failures,
             s.trials,
             cfg.eval.horizon
         );

@@ -282,7 +282,15 @@ pub struct EvalStats {
     /// belief, where the Q-values of every joint action lie close together.
     #[serde(default)]
     pub first_step_collisions: f64,
+    /// Share of trials that failed with the team in one joint state for the last
+    /// `STALL_STEPS` steps of the horizon: with theta frozen, a joint action that leaves the
+    /// state as it is, or collides, at a belief that no longer changes.
+    #[serde(default)]
+    pub stalled_failures: f64,
 }
+
+/// How long a failed trial must sit in one joint state, at the end, to count as stalled.
+pub const STALL_STEPS: usize = 30;
 
 /// The paper's protocol: exploration off, `trials` independent trials of `horizon` steps from
 /// the start configuration and the initial belief; a trial ends at the goal. With
@@ -307,7 +315,7 @@ pub fn evaluate(
     let mut hist = history.clone();
     let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
         (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
-    let mut first_collisions = 0u64;
+    let (mut first_collisions, mut stalled) = (0u64, 0u64);
     let mut first = 0;
     let mut clock = learnt_t;
     while first < ev.trials {
@@ -319,7 +327,10 @@ pub fn evaluate(
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];
         let mut disc = 1.0;
+        // Steps since each trial's true joint state last changed.
+        let mut still = vec![0usize; b];
         for k in 0..ev.horizon {
+            let before = envs.states.clone();
             let s = envs.step(
                 cfg,
                 method,
@@ -340,6 +351,11 @@ pub fn evaluate(
             for i in 0..b {
                 if !done[i] {
                     ret[i] += disc * rewards[i];
+                    still[i] = if envs.states[i] == before[i] {
+                        still[i] + 1
+                    } else {
+                        0
+                    };
                     if envs.last_goal[i] {
                         done[i] = true;
                         successes += 1;
@@ -351,6 +367,8 @@ pub fn evaluate(
                 break;
             }
         }
+        let stall = STALL_STEPS.min(ev.horizon);
+        stalled += (0..b).filter(|&i| !done[i] && still[i] >= stall).count() as u64;
         returns.extend(ret);
         first += b;
         progress(first as u64, ev.trials as u64);
@@ -366,6 +384,7 @@ pub fn evaluate(
         coordination: coord as f64 / steps.max(1) as f64,
         collisions_per_trial: collisions as f64 / n,
         first_step_collisions: first_collisions as f64 / n,
+        stalled_failures: stalled as f64 / n,
     })
 }
 
