@@ -2124,7 +2124,7 @@ mod resume {
     fn sweep_runs_every_seed_and_reports_them() {
         let dir = scratch("sweep");
         let o = caql_cmd()
-            .args(["sweep", "--scenarios", "isr", "--methods", "caql,qmdp"])
+            .args(["sweep", "--scenarios", "isr", "--methods", "caql,no-coord"])
             .args([
                 "--seeds",
                 "1,2,3",
@@ -2144,14 +2144,33 @@ mod resume {
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        for m in ["caql", "qmdp"] {
+        for m in ["caql", "no-coord"] {
             for seed in 1..=3 {
                 let run = dir.join(format!("isr-{m}-s{seed}"));
                 assert!(run.join("eval.json").exists(), "{}", run.display());
+                // The paper's comparison: the other rules on CAQL's own theta.
+                let same_theta = run.join("eval-no-coord.json").exists();
+                assert_eq!(same_theta, m == "caql", "{}", run.display());
             }
         }
         let table = std::fs::read_to_string(dir.join("table1.md")).unwrap();
         assert!(table.contains("ISR*"), "{table}");
+        assert!(table.contains("central's rule on caql's theta"), "{table}");
+        let json = |p: std::path::PathBuf| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        let doc = json(dir.join("table1.json"));
+        let gaps = &doc["rows"][0]["methods"]["caql - no-coord's rule on caql's theta, per seed"];
+        assert_eq!(gaps.as_array().map(|g| g.len()), Some(3), "{doc}");
+        for g in gaps.as_array().unwrap() {
+            let run = dir.join(format!("isr-caql-s{}", g["seed"]));
+            let ret = |f: &str| json(run.join(f))["stats"]["mean_return"].as_f64().unwrap();
+            let want = ret("eval.json") - ret("eval-no-coord.json");
+            assert!(
+                (g["gap"].as_f64().unwrap() - want).abs() < 1e-12,
+                "{g} vs {want}"
+            );
+        }
         let bad = caql_cmd()
             .args(["sweep", "--jobs", "0", "--out"])
             .arg(dir.join("bad"))

@@ -825,11 +825,18 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String], rule: Option<&str>) -> Result
         &history,
         header.transitions,
     )?;
-    // A folder's own evaluation (its method, its config) is kept for `caql report`.
-    if run.is_dir() && rule.is_none_or(|r| r == header.method) && set.is_empty() {
-        let doc = serde_json::json!({"method": method.name(), "trials": cfg.eval.trials, "horizon": cfg.eval.horizon, "stats": s});
+    // A folder's evaluation under its own config is kept for `caql report`: its own method's
+    // as eval.json, another rule's on the same theta and history as eval-<rule>.json.
+    if run.is_dir() && set.is_empty() {
+        let own = method.name() == header.method;
+        let doc = serde_json::json!({"method": method.name(), "learnt_by": header.method, "trials": cfg.eval.trials, "horizon": cfg.eval.horizon, "stats": s});
+        let name = if own {
+            "eval.json".to_string()
+        } else {
+            format!("eval-{}.json", method.name())
+        };
         checkpoint::write_atomic(
-            &run.join("eval.json"),
+            &run.join(name),
             serde_json::to_string_pretty(&doc)?.as_bytes(),
         )?;
     }

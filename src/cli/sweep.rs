@@ -21,12 +21,15 @@ pub struct SweepArgs {
     pub slurm: bool,
 }
 
-/// One run: its folder and the two command lines (train, then eval) that make it.
+/// One run: its folder and the command lines that make it: train, then eval (for a CAQL run
+/// also No-Coord's and Central's rules on its theta, the paper's comparison).
 struct Job {
     dir: PathBuf,
-    train: Vec<String>,
-    eval: Vec<String>,
+    commands: Vec<Vec<String>>,
 }
+
+/// The rules `caql sweep` also judges on each CAQL run's theta and history.
+const SAME_THETA_RULES: [Method; 2] = [Method::NoCoord, Method::Central];
 
 fn shell_quote(s: &str) -> String {
     if s.chars()
@@ -75,6 +78,7 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
                     cli.backend.clone(),
                 ];
                 let mut eval = train.clone();
+                eval.extend(["eval".into(), dir.display().to_string()]);
                 train.extend(["train".into(), path.display().to_string()]);
                 for kv in a.set.iter().cloned().chain([
                     format!("learn.method=\"{m}\""),
@@ -83,8 +87,15 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
                     train.extend(["--set".into(), kv]);
                 }
                 train.extend(["-o".into(), dir.display().to_string()]);
-                eval.extend(["eval".into(), dir.display().to_string()]);
-                jobs.push(Job { dir, train, eval });
+                let mut commands = vec![train, eval.clone()];
+                if Method::parse(m) == Some(Method::Caql) {
+                    for rule in SAME_THETA_RULES {
+                        let mut e = eval.clone();
+                        e.extend(["--method".into(), rule.name().into()]);
+                        commands.push(e);
+                    }
+                }
+                jobs.push(Job { dir, commands });
             }
         }
     }
@@ -106,7 +117,13 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
             let _ = writeln!(
                 s,
                 "  {}",
-                shell_quote(&format!("{} && {}", line(&j.train), line(&j.eval)))
+                shell_quote(
+                    &j.commands
+                        .iter()
+                        .map(|c| line(c))
+                        .collect::<Vec<_>>()
+                        .join(" && ")
+                )
             );
         }
         let _ = writeln!(s, ")\neval \"${{RUNS[$SLURM_ARRAY_TASK_ID]}}\"");
@@ -129,7 +146,7 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let failed = std::sync::Mutex::new(Vec::new());
     let one = |j: &Job| -> std::result::Result<(), String> {
-        for cmd in [&j.train, &j.eval] {
+        for cmd in &j.commands {
             let out = Command::new(&cmd[0])
                 .args(["--threads", &threads])
                 .args(&cmd[1..])
@@ -194,9 +211,45 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
+/// One column of the report: a method's own runs, or another rule judged on a method's theta.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+enum Column {
+    Own(usize),
+    /// (rule, the method that learnt the theta), as indices into `Method::ALL`.
+    SameTheta(usize, usize),
+}
+
+impl Column {
+    fn label(&self) -> String {
+        match *self {
+            Column::Own(m) => Method::ALL[m].name().to_string(),
+            Column::SameTheta(r, m) => format!(
+                "{}'s rule on {}'s theta",
+                Method::ALL[r].name(),
+                Method::ALL[m].name()
+            ),
+        }
+    }
+}
+
+fn index_of(method: &str) -> Option<usize> {
+    Method::ALL.iter().position(|m| m.name() == method)
+}
+
+/// (return, success) of one evaluation file.
+fn eval_cell(path: &Path) -> Result<(f64, f64)> {
+    let ev = read_json(path)?;
+    let get = |k: &str| {
+        ev["stats"][k]
+            .as_f64()
+            .ok_or_else(|| Error::invalid(path.display().to_string(), format!("no stats.{k}")))
+    };
+    Ok((get("mean_return")?, get("success")?))
+}
+
 pub fn report(cli: &Cli, runs: &[PathBuf], out: Option<&Path>) -> Result<()> {
-    // (map, method) -> per-seed (return, success)
-    let mut cells: BTreeMap<(String, String), Vec<(f64, f64)>> = BTreeMap::new();
+    // (map, column) -> seed -> (return, success)
+    let mut cells: BTreeMap<(String, Column), BTreeMap<u64, (f64, f64)>> = BTreeMap::new();
     for r in runs {
         let meta = read_json(&r.join("run.json"))?;
         let ev_path = r.join("eval.json");
@@ -207,53 +260,97 @@ pub fn report(cli: &Cli, runs: &[PathBuf], out: Option<&Path>) -> Result<()> {
             )
             .into());
         }
-        let ev = read_json(&ev_path)?;
-        let get = |k: &str| {
-            ev["stats"][k].as_f64().ok_or_else(|| {
-                Error::invalid(ev_path.display().to_string(), format!("no stats.{k}"))
-            })
-        };
-        let key = (
-            meta["map"].as_str().unwrap_or("?").to_string(),
-            meta["method"].as_str().unwrap_or("?").to_string(),
-        );
+        let method = meta["method"].as_str().and_then(index_of).ok_or_else(|| {
+            Error::invalid(r.join("run.json").display().to_string(), "no known method")
+        })?;
+        let map = meta["map"].as_str().unwrap_or("?").to_string();
+        let seed = meta["seed"].as_u64().unwrap_or(0);
         cells
-            .entry(key)
+            .entry((map.clone(), Column::Own(method)))
             .or_default()
-            .push((get("mean_return")?, get("success")?));
+            .insert(seed, eval_cell(&ev_path)?);
+        for (rule, m) in Method::ALL.iter().enumerate() {
+            let path = r.join(format!("eval-{}.json", m.name()));
+            if rule != method && path.exists() {
+                cells
+                    .entry((map.clone(), Column::SameTheta(rule, method)))
+                    .or_default()
+                    .insert(seed, eval_cell(&path)?);
+            }
+        }
     }
-    let maps: Vec<String> = {
-        let mut v: Vec<String> = cells.keys().map(|k| k.0.clone()).collect();
-        v.dedup();
-        v
-    };
-    let methods: Vec<&str> = Method::ALL
-        .iter()
-        .map(|m| m.name())
-        .filter(|m| cells.keys().any(|k| k.1 == *m))
+    let mut maps: Vec<String> = cells.keys().map(|k| k.0.clone()).collect();
+    maps.dedup();
+    let mut columns: Vec<Column> = cells.keys().map(|k| k.1.clone()).collect();
+    columns.sort();
+    columns.dedup();
+    // CAQL minus No-Coord per seed: against No-Coord's own run, and against its rule on
+    // CAQL's theta (the paper's comparison: "both teams learn the same Q-values").
+    let (caql, no_coord) = (index_of("caql").unwrap(), index_of("no-coord").unwrap());
+    let gaps = [
+        ("caql - no-coord, per seed", Column::Own(no_coord)),
+        (
+            "caql - no-coord's rule on caql's theta, per seed",
+            Column::SameTheta(no_coord, caql),
+        ),
+    ];
+    let gaps: Vec<_> = gaps
+        .into_iter()
+        .filter(|(_, c)| columns.contains(c) && columns.contains(&Column::Own(caql)))
         .collect();
     let mut md = String::new();
-    let _ = writeln!(md, "| Env. | {} |", methods.join(" | "));
-    let _ = writeln!(md, "|---|{}", "---|".repeat(methods.len()));
+    let labels: Vec<String> = columns
+        .iter()
+        .map(Column::label)
+        .chain(gaps.iter().map(|g| g.0.to_string()))
+        .collect();
+    let _ = writeln!(md, "| Env. | {} |", labels.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(labels.len()));
     let mut rows = Vec::new();
     for map in &maps {
         let mut line = format!("| {map} |");
         let mut row = serde_json::Map::new();
-        for m in &methods {
-            match cells.get(&(map.clone(), m.to_string())) {
+        for c in &columns {
+            match cells.get(&(map.clone(), c.clone())) {
                 Some(v) => {
-                    let (rm, rs) = mean_std(&v.iter().map(|x| x.0).collect::<Vec<_>>());
-                    let (sm, _) = mean_std(&v.iter().map(|x| x.1).collect::<Vec<_>>());
+                    let (rm, rs) = mean_std(&v.values().map(|x| x.0).collect::<Vec<_>>());
+                    let (sm, _) = mean_std(&v.values().map(|x| x.1).collect::<Vec<_>>());
                     let _ = write!(
                         line,
                         " {rm:.3} ± {rs:.3} ({:.2}%, {} seeds) |",
                         100.0 * sm,
                         v.len()
                     );
-                    row.insert(m.to_string(), serde_json::json!({"return_mean": rm, "return_std_over_seeds": rs, "success_mean": sm, "seeds": v.len()}));
+                    row.insert(c.label(), serde_json::json!({"return_mean": rm, "return_std_over_seeds": rs, "success_mean": sm, "seeds": v.len()}));
                 }
                 None => line.push_str(" - |"),
             }
+        }
+        for (label, other) in &gaps {
+            let own = cells.get(&(map.clone(), Column::Own(caql)));
+            let other = cells.get(&(map.clone(), other.clone()));
+            let per_seed: Vec<(u64, f64)> = match (own, other) {
+                (Some(a), Some(b)) => a
+                    .iter()
+                    .filter_map(|(seed, x)| b.get(seed).map(|y| (*seed, x.0 - y.0)))
+                    .collect(),
+                _ => Vec::new(),
+            };
+            if per_seed.is_empty() {
+                line.push_str(" - |");
+            } else {
+                let text: Vec<String> = per_seed.iter().map(|(_, g)| format!("{g:+.3}")).collect();
+                let _ = write!(line, " {} |", text.join(", "));
+            }
+            row.insert(
+                label.to_string(),
+                serde_json::json!(
+                    per_seed
+                        .iter()
+                        .map(|(seed, g)| serde_json::json!({"seed": seed, "gap": g}))
+                        .collect::<Vec<_>>()
+                ),
+            );
         }
         let _ = writeln!(md, "{line}");
         rows.push(serde_json::json!({"map": map, "methods": row}));
