@@ -281,6 +281,14 @@ pub fn report(cli: &Cli, runs: &[PathBuf], out: Option<&Path>) -> Result<()> {
     }
     let mut maps: Vec<String> = cells.keys().map(|k| k.0.clone()).collect();
     maps.dedup();
+    // The shipped scenarios in Table I's order, then any other map by name.
+    let rank = |map: &String| {
+        scenario::SCENARIOS
+            .iter()
+            .position(|s| s.label == map)
+            .unwrap_or(usize::MAX)
+    };
+    maps.sort_by_key(|m| (rank(m), m.clone()));
     let mut columns: Vec<Column> = cells.keys().map(|k| k.1.clone()).collect();
     columns.sort();
     columns.dedup();
