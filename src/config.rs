@@ -269,13 +269,7 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Range checks, naming the key.
-    pub fn check(&self, origin: &str) -> Result<()> {
-        self.check_values()
-            .map_err(|(key, msg)| Error::invalid(origin.to_string(), format!("{key}: {msg}")))
-    }
-
-    /// The first value out of range, as (key, what is wrong).
+    /// Range checks: the first value out of range, as (key, what is wrong).
     fn check_values(&self) -> std::result::Result<(), (&'static str, String)> {
         let bad = |key: &'static str, msg: String| Err((key, msg));
         if self.game.robots == 0 || self.game.robots > crate::model::team::MAX_ROBOTS {

@@ -25,12 +25,12 @@ pub enum Error {
     /// A well-formed input whose content is invalid (a value out of range, a key unknown...).
     #[error("{origin}: {msg}")]
     Invalid { origin: String, msg: String },
-    /// Reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
+    /// Reading or writing a file failed. The OS error is part of the message, not a separate
+    /// source, so an error chain prints it once.
+    #[error("{}: {cause}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// A model or table that would not fit the memory limit, estimated before allocating.
     #[error(
@@ -53,7 +53,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            cause: source,
         }
     }
 }

@@ -1040,35 +1040,42 @@ mod learning {
         assert!(seven.successes <= seven.episodes);
     }
 
+    /// A theta whose argmax is `u` at every belief.
+    fn argmax_everywhere(g: &TeamGame, u: usize) -> Vec<f32> {
+        let na = g.joint_actions;
+        (0..g.joint_states * na)
+            .map(|i| if i % na == u { 10.0 } else { 0.0 })
+            .collect()
+    }
+
+    /// The protocol's evaluation of `theta` under `method`'s rule, with an empty history.
+    fn evaluate_rule(g: &Arc<TeamGame>, method: Method, theta: &[f32]) -> train::EvalStats {
+        let h = History::new(1, Metric::L2);
+        train::evaluate(
+            &cfg(method),
+            g,
+            method,
+            theta,
+            &h,
+            0,
+            &Device::Cpu,
+            &mut |_, _| {},
+        )
+        .unwrap()
+    }
+
     #[test]
     fn evaluation_counts_the_trials_whose_first_move_collides() {
         // ISR*'s robot B starts right behind A, as on every shipped map.
         let g = game_on(scenario::load_map("isr").unwrap(), 2, CAMERA);
-        let c = cfg(Method::Central);
         let start = g.decode(g.start_state());
         let na = g.joint_actions;
         let colliding = (0..na)
             .find(|&u| g.collides(&start, u))
             .expect("B starts one move behind A");
         let safe = (0..na).find(|&u| !g.collides(&start, u)).unwrap();
-        // A theta whose argmax is `u` at every belief: Central plays it on every first step.
-        let first = |u: usize| {
-            let theta: Vec<f32> = (0..g.joint_states * na)
-                .map(|i| if i % na == u { 10.0 } else { 0.0 })
-                .collect();
-            let h = History::new(1, Metric::L2);
-            train::evaluate(
-                &c,
-                &g,
-                Method::Central,
-                &theta,
-                &h,
-                0,
-                &Device::Cpu,
-                &mut |_, _| {},
-            )
-            .unwrap()
-        };
+        // Central plays the everywhere-argmax on every first step.
+        let first = |u: usize| evaluate_rule(&g, Method::Central, &argmax_everywhere(&g, u));
         let bad = first(colliding);
         assert_eq!(bad.first_step_collisions, 1.0, "{bad:?}");
         assert!(bad.collisions_per_trial >= 1.0, "{bad:?}");
@@ -1091,32 +1098,14 @@ mod learning {
         let wait = (0..na)
             .find(|&u| stays(u))
             .expect("a joint action that waits");
-        let h = History::new(1, Metric::L2);
-        let eval = |method: Method, theta: &[f32]| {
-            train::evaluate(
-                &cfg(method),
-                &g,
-                method,
-                theta,
-                &h,
-                0,
-                &Device::Cpu,
-                &mut |_, _| {},
-            )
-            .unwrap()
-        };
         // Waiting is the argmax at every belief: every trial sits at the start to the end.
-        let theta: Vec<f32> = (0..g.joint_states * na)
-            .map(|i| if i % na == wait { 10.0 } else { 0.0 })
-            .collect();
-        let stuck = eval(Method::Central, &theta);
+        let stuck = evaluate_rule(&g, Method::Central, &argmax_everywhere(&g, wait));
         assert_eq!(
             (stuck.success, stuck.stalled_failures),
             (0.0, 1.0),
             "{stuck:?}"
         );
-        let q = train::qmdp(&g);
-        let s = eval(Method::Qmdp, &q);
+        let s = evaluate_rule(&g, Method::Qmdp, &train::qmdp(&g));
         assert!(
             s.stalled_failures <= 1.0 - s.success && s.stalled_failures < 0.05,
             "{s:?}"
@@ -1126,19 +1115,7 @@ mod learning {
     #[test]
     fn qmdp_reaches_the_goal_on_a_small_map() {
         let g = game(2, CAMERA);
-        let c = cfg(Method::Qmdp);
-        let q = train::qmdp(&g);
-        let s = train::evaluate(
-            &c,
-            &g,
-            Method::Qmdp,
-            &q,
-            &History::new(1, Metric::L2),
-            0,
-            &Device::Cpu,
-            &mut |_, _| {},
-        )
-        .unwrap();
+        let s = evaluate_rule(&g, Method::Qmdp, &train::qmdp(&g));
         assert!(s.success >= 0.9, "QMDP success {}", s.success);
     }
 

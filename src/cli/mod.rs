@@ -193,15 +193,11 @@ pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
         } else {
             1
         };
-        // Typed errors already print their source; a cause the message ends with is not repeated.
-        let mut msg = String::new();
-        for cause in e.chain().map(|c| c.to_string()) {
-            if msg.is_empty() {
-                msg = cause;
-            } else if !msg.ends_with(&cause) {
-                msg = format!("{msg}: {cause}");
-            }
-        }
+        let msg = e
+            .chain()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join(": ");
         (msg, code)
     })
 }

@@ -327,10 +327,10 @@ pub fn evaluate(
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];
         let mut disc = 1.0;
-        // Steps since each trial's true joint state last changed.
+        // Steps since each trial's true joint state last changed, and that state.
         let mut still = vec![0usize; b];
+        let mut last = envs.states.clone();
         for k in 0..ev.horizon {
-            let before = envs.states.clone();
             let s = envs.step(
                 cfg,
                 method,
@@ -351,11 +351,11 @@ pub fn evaluate(
             for i in 0..b {
                 if !done[i] {
                     ret[i] += disc * rewards[i];
-                    still[i] = if envs.states[i] == before[i] {
-                        still[i] + 1
+                    if envs.states[i] == last[i] {
+                        still[i] += 1;
                     } else {
-                        0
-                    };
+                        (still[i], last[i]) = (0, envs.states[i]);
+                    }
                     if envs.last_goal[i] {
                         done[i] = true;
                         successes += 1;
