@@ -2,7 +2,7 @@
 //! backend's belief + Q step on MIT, the nearest-play search over a full history, and (with
 //! an adapter) the GPU backend's belief + Q step.
 
-use caql::backend::{Device, UpdateForm, mask_words};
+use caql::backend::{Device, StepSize, UpdateForm, mask_words};
 use caql::history::{BeliefKey, History, Metric, Play};
 use caql::model::team::{Sensing, TeamGame};
 use caql::rng::Stream;
@@ -49,6 +49,7 @@ fn belief_q(c: &mut Criterion, device: &Device, label: &str) {
                 backend.observe(0.5, &mut q, &mut mask, None);
                 backend.learn(
                     UpdateForm::SemiGradient,
+                    StepSize::InCoeff,
                     &actions,
                     &vec![0.0; e],
                     &vec![0.0; e],

@@ -12,6 +12,10 @@ struct Params {
     blocks: u32,
     delta: f32,
     form: u32,
+    step: u32,
+    alpha0: f32,
+    alpha_scale: f32,
+    alpha_power: f32,
     _pad0: u32,
     _pad1: u32,
 }

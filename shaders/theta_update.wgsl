@@ -2,6 +2,8 @@
 // joint state, environments taken in order. Semi-gradient (form 0): theta[y, a_e] +=
 // coeff_e b_e(y). Soft aggregation (form 1): the terms coeff_e b_e(y) (target_e - theta[y, a_e])
 // all read theta before the step, so they gather in `theta_add` and `apply` adds them.
+// With per-entry step sizes (step 1) each term is scaled by alpha0 (1 + n / scale)^(-power),
+// the entry's visit count n raised by b_e(y) first.
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> actions: array<u32>;
@@ -10,6 +12,7 @@
 @group(0) @binding(4) var<storage, read> belief: array<f32>;
 @group(0) @binding(5) var<storage, read_write> theta: array<f32>;
 @group(0) @binding(6) var<storage, read_write> theta_add: array<f32>;
+@group(0) @binding(7) var<storage, read_write> visits: array<f32>;
 
 @compute @workgroup_size(BLOCK)
 fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -28,10 +31,15 @@ fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             continue;
         }
         let k = y * na + actions[e];
+        var alpha = 1.0;
+        if params.step == 1u {
+            visits[k] += b;
+            alpha = params.alpha0 * pow(1.0 + visits[k] / params.alpha_scale, -params.alpha_power);
+        }
         if params.form == 0u {
-            theta[k] += c * b;
+            theta[k] += alpha * c * b;
         } else {
-            theta_add[k] += c * b * (target_value[e] - theta[k]);
+            theta_add[k] += alpha * c * b * (target_value[e] - theta[k]);
         }
     }
 }

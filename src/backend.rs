@@ -22,6 +22,31 @@ pub enum UpdateForm {
     SoftAggregation,
 }
 
+/// Where one update's step size comes from (SPEC section 4, step 6 leaves the schedule to us).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepSize {
+    /// `coeff` already holds `alpha_t`, one step size for every entry.
+    InCoeff,
+    /// Each entry `k` of theta has its own, `alpha0 (1 + n_k / scale)^(-power)`, where `n_k`
+    /// is the belief mass it has been updated with, this update's included; `coeff` holds
+    /// `delta` (semi-gradient) or 1 (soft aggregation). The backend keeps the counts.
+    Visits { alpha0: f32, scale: f32, power: f32 },
+}
+
+impl StepSize {
+    /// The step size of an entry whose count is `n` (only for `Visits`).
+    pub fn alpha(self, n: f32) -> f32 {
+        match self {
+            StepSize::InCoeff => 1.0,
+            StepSize::Visits {
+                alpha0,
+                scale,
+                power,
+            } => alpha0 * (1.0 + n / scale).powf(-power),
+        }
+    }
+}
+
 /// Per-step summary of the filter.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FilterReport {
@@ -79,8 +104,20 @@ pub trait Backend: Send {
     ) -> FilterReport;
     /// Adds the step's summed update to theta, for the beliefs as they were before the last
     /// `filter`. `coeff[e]` is `alpha * delta` (semi-gradient) or `alpha` (soft aggregation,
-    /// then `target[e]` is used); environments with `coeff[e] == 0` contribute nothing.
-    fn learn(&mut self, form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]);
+    /// then `target[e]` is used), with `alpha` as `step` says; environments with
+    /// `coeff[e] == 0` contribute nothing and count no visits. Environments are taken in
+    /// order, so an entry's count and step size follow each environment's update in turn.
+    fn learn(
+        &mut self,
+        form: UpdateForm,
+        step: StepSize,
+        actions: &[u32],
+        coeff: &[f32],
+        target: &[f32],
+    );
+    /// The visit counts `n_k` of `StepSize::Visits` (zeros before any such update).
+    fn visits(&mut self) -> Vec<f32>;
+    fn set_visits(&mut self, visits: &[f32]);
     /// Every belief, for a checkpoint (valid between steps).
     fn save_beliefs(&mut self) -> Vec<SparseBelief>;
     /// Restores what `save_beliefs` returned.

@@ -2,7 +2,7 @@
 //! atomically (temporary file, fsync, rename), so a crash mid-write leaves the previous file.
 //!
 //! Layout (little endian): magic `CAQLPARM`, version u32, header length u64, JSON header,
-//! theta as f32, the plays (key length u8, 16 indices u32, 16 probabilities f32, action u32,
+//! theta as f32, the visit counts as f32 (when the header's `visits` says so), the plays (key length u8, 16 indices u32, 16 probabilities f32, action u32,
 //! time u64), then an FNV-1a 64 checksum of everything before it.
 
 use crate::error::{Error, Result};
@@ -29,6 +29,20 @@ pub struct Header {
     /// the history.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub resume: Option<crate::learn::train::Snapshot>,
+    /// Whether the per-entry visit counts (`learn.alpha_by = "visits"`) follow theta; a
+    /// mid-run checkpoint of such a run holds them.
+    #[serde(default)]
+    pub visits: bool,
+}
+
+/// What a parameter file holds.
+#[derive(Debug)]
+pub struct Saved {
+    pub header: Header,
+    pub theta: Vec<f32>,
+    /// Theta's shape; `Some` exactly when `header.visits`.
+    pub visits: Option<Vec<f32>>,
+    pub history: History,
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -37,15 +51,28 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-pub fn encode(header: &Header, theta: &[f32], history: &History) -> Vec<u8> {
-    let json = serde_json::to_vec(header).expect("header serialises");
-    let mut out =
-        Vec::with_capacity(24 + json.len() + theta.len() * 4 + history.len() * PLAY_BYTES + 8);
+/// The file's bytes; `header.visits` is set from `visits`.
+pub fn encode(
+    header: &Header,
+    theta: &[f32],
+    visits: Option<&[f32]>,
+    history: &History,
+) -> Vec<u8> {
+    let header = Header {
+        visits: visits.is_some(),
+        ..header.clone()
+    };
+    let json = serde_json::to_vec(&header).expect("header serialises");
+    let tables = theta.len() + visits.map_or(0, |v| v.len());
+    let mut out = Vec::with_capacity(24 + json.len() + tables * 4 + history.len() * PLAY_BYTES + 8);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
     out.extend_from_slice(&(json.len() as u64).to_le_bytes());
     out.extend_from_slice(&json);
-    for v in theta {
+    if let Some(v) = visits {
+        assert_eq!(v.len(), theta.len(), "visits have theta's shape");
+    }
+    for v in theta.iter().chain(visits.unwrap_or(&[])) {
         out.extend_from_slice(&v.to_le_bytes());
     }
     for p in history.in_order() {
@@ -88,7 +115,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
-pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)> {
+pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
     let bad = |msg: String| Error::invalid(origin.display().to_string(), msg);
     if bytes.len() < 28 || &bytes[..8] != MAGIC {
         return Err(bad(
@@ -117,8 +144,9 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)
         .joint_states
         .checked_mul(header.joint_actions)
         .ok_or_else(|| bad("header sizes overflow".into()))?;
+    let tables = if header.visits { 2 } else { 1 };
     let need = n_theta
-        .checked_mul(4)
+        .checked_mul(4 * tables)
         .and_then(|t| t.checked_add(header.plays.checked_mul(PLAY_BYTES)?))
         .and_then(|t| t.checked_add(20 + hlen));
     if need != Some(body.len()) {
@@ -135,9 +163,13 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)
         pos += n;
         s
     };
-    let theta: Vec<f32> = (0..n_theta)
-        .map(|_| f32::from_le_bytes(word(4).try_into().unwrap()))
-        .collect();
+    let mut table = || -> Vec<f32> {
+        (0..n_theta)
+            .map(|_| f32::from_le_bytes(word(4).try_into().unwrap()))
+            .collect()
+    };
+    let theta = table();
+    let visits = header.visits.then(&mut table);
     let mut history = History::new(header.history_capacity.max(1), header.metric);
     for _ in 0..header.plays {
         let len = word(1)[0];
@@ -164,10 +196,15 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<(Header, Vec<f32>, History)
         }
         history.push(Play { key, action, time });
     }
-    Ok((header, theta, history))
+    Ok(Saved {
+        header,
+        theta,
+        visits,
+        history,
+    })
 }
 
-pub fn read(path: &Path) -> Result<(Header, Vec<f32>, History)> {
+pub fn read(path: &Path) -> Result<Saved> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     decode(&bytes, path)
 }

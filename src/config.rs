@@ -48,6 +48,19 @@ pub enum Form {
     SoftAggregation,
 }
 
+/// What the step size alpha counts (SPEC leaves its schedule to us).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AlphaBy {
+    /// One step size per step: `alpha0 (1 + t / alpha_scale)^(-alpha_power)`, t the
+    /// transitions so far.
+    Transitions,
+    /// One per entry of theta: `alpha0 (1 + n / alpha_visits_scale)^(-alpha_power)`, n the
+    /// belief mass that entry has been updated with. A rarely visited joint state keeps
+    /// learning at the rate a common one had early on.
+    Visits,
+}
+
 /// Where theta starts (see `learn::init`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -81,10 +94,16 @@ pub struct LearnConfig {
     pub transitions: u64,
     pub envs: usize,
     pub seed: u64,
-    /// `alpha_t = alpha0 (1 + t / alpha_scale)^(-alpha_power)`, power in (0.5, 1].
+    /// `alpha = alpha0 (1 + c / scale)^(-alpha_power)`, power in (0.5, 1]: c counts
+    /// transitions (`alpha_by = "transitions"`, scale `alpha_scale`) or each entry's visits
+    /// (`"visits"`, scale `alpha_visits_scale`).
     pub alpha0: f64,
     pub alpha_scale: f64,
     pub alpha_power: f64,
+    #[serde(default = "default_alpha_by")]
+    pub alpha_by: AlphaBy,
+    #[serde(default = "default_alpha_visits_scale")]
+    pub alpha_visits_scale: f64,
     /// Every entry of theta at the start when `init = "constant"` (the paper does not say; 0 is
     /// pessimistic here, since collisions cost and only the goal pays).
     pub theta0: f64,
@@ -119,6 +138,14 @@ pub struct AbapConfig {
     /// BAP's play when no sample can be completed into D (`any` or `own-part-of-d`).
     #[serde(default = "default_uninformed")]
     pub uninformed: Uninformed,
+}
+
+fn default_alpha_by() -> AlphaBy {
+    AlphaBy::Visits
+}
+
+fn default_alpha_visits_scale() -> f64 {
+    10.0
 }
 
 fn default_uninformed() -> Uninformed {
@@ -176,6 +203,8 @@ impl Default for Config {
                 alpha0: 0.5,
                 alpha_scale: 200_000.0,
                 alpha_power: 0.6,
+                alpha_by: default_alpha_by(),
+                alpha_visits_scale: default_alpha_visits_scale(),
                 theta0: 5.0,
                 init: Init::Relaxed,
                 eps0: 0.3,
@@ -322,6 +351,7 @@ impl Config {
             ("learn.alpha0", l.alpha0),
             ("learn.tau0", l.tau0),
             ("learn.alpha_scale", l.alpha_scale),
+            ("learn.alpha_visits_scale", l.alpha_visits_scale),
             ("learn.eps_scale", l.eps_scale),
             ("learn.tau_scale", l.tau_scale),
             ("learn.delta_scale", l.delta_scale),
@@ -351,9 +381,26 @@ impl Config {
         Ok(())
     }
 
+    /// The step size by transitions, `alpha_by = "transitions"`.
     pub fn alpha(&self, t: u64) -> f64 {
         let l = &self.learn;
         l.alpha0 * (1.0 + t as f64 / l.alpha_scale).powf(-l.alpha_power)
+    }
+
+    /// How the backend sets each update's step size, and the `alpha` that goes into `coeff`.
+    pub fn step_size(&self, t: u64) -> (crate::backend::StepSize, f64) {
+        let l = &self.learn;
+        match l.alpha_by {
+            AlphaBy::Transitions => (crate::backend::StepSize::InCoeff, self.alpha(t)),
+            AlphaBy::Visits => (
+                crate::backend::StepSize::Visits {
+                    alpha0: l.alpha0 as f32,
+                    scale: l.alpha_visits_scale as f32,
+                    power: l.alpha_power as f32,
+                },
+                1.0,
+            ),
+        }
     }
     pub fn epsilon(&self, t: u64) -> f64 {
         self.learn.eps0 / (1.0 + t as f64 / self.learn.eps_scale)

@@ -2,7 +2,7 @@
 //! them through `CAQL_BENCHMARKS` (set by `.ci/run`); elsewhere they print that they were
 //! skipped, unless `CAQL_REQUIRE_BENCHMARKS=1`, which makes a missing folder a failure.
 
-use caql::backend::{Backend, Device, UpdateForm};
+use caql::backend::{Backend, Device, StepSize, UpdateForm};
 use caql::belief::{exact, sparse::CpuBackend};
 use caql::config::Config;
 use caql::history::{BeliefKey, History, Metric, Play};
@@ -593,10 +593,94 @@ mod belief {
         // One summed update over two environments in the initial belief.
         cpu.set_theta(&vec![0.0f32; g.joint_states * na]);
         cpu.filter(&[0, 0], &[0, 0, 0, 0], &[true, true], None);
-        cpu.learn(UpdateForm::SemiGradient, &[5, 5], &[1.0, 2.0], &[0.0, 0.0]);
+        cpu.learn(
+            UpdateForm::SemiGradient,
+            StepSize::InCoeff,
+            &[5, 5],
+            &[1.0, 2.0],
+            &[0.0, 0.0],
+        );
         let th = cpu.theta();
         let x = (0..g.joint_states).find(|&x| b0[x] > 0.0).unwrap();
         assert!((th[x * na + 5] as f64 - 3.0 * b0[x]).abs() < 1e-6);
+        assert!(
+            cpu.visits().iter().all(|&n| n == 0.0),
+            "InCoeff counts nothing"
+        );
+    }
+
+    /// Per-entry step sizes: each entry counts the belief mass it is updated with, and its step
+    /// is `alpha0 (1 + n / scale)^(-power)` with its own n, this update's share included, in
+    /// environment order; an entry seldom updated keeps a larger step than a common one.
+    #[test]
+    fn visit_counted_step_sizes_follow_each_entry() {
+        let g = game(2, CAMERA);
+        let na = g.joint_actions;
+        let step = StepSize::Visits {
+            alpha0: 0.5,
+            scale: 4.0,
+            power: 0.6,
+        };
+        let alpha = |n: f64| 0.5 * (1.0 + n / 4.0).powf(-0.6);
+        let b0 = exact::initial(&g);
+        let x = (0..g.joint_states).find(|&x| b0[x] > 0.0).unwrap();
+        for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
+            let mut cpu = CpuBackend::new(g.clone(), 2);
+            cpu.set_theta(&vec![1.0f32; g.joint_states * na]);
+            cpu.filter(&[0, 0], &[0, 0, 0, 0], &[true, true], None);
+            // Two environments in the initial belief: joint action 5 twice, then 5 and 6.
+            let (mut want5, mut want6, mut n) = (1.0f64, 1.0f64, 0.0f64);
+            for (round, acts) in [[5u32, 5], [5, 6]].iter().enumerate() {
+                let (coeff, target) = match form {
+                    UpdateForm::SemiGradient => ([2.0f32, -1.0], [0.0f32, 0.0]),
+                    UpdateForm::SoftAggregation => ([1.0, 1.0], [3.0, 7.0]),
+                };
+                cpu.learn(form, step, acts, &coeff, &target);
+                let mut add = [0.0f64; 2];
+                for e in 0..2 {
+                    let k = acts[e] as usize - 5;
+                    let count = if k == 0 {
+                        n += b0[x];
+                        n
+                    } else {
+                        b0[x]
+                    };
+                    let before = if k == 0 { want5 } else { want6 };
+                    add[k] += alpha(count)
+                        * b0[x]
+                        * match form {
+                            UpdateForm::SemiGradient => coeff[e] as f64,
+                            UpdateForm::SoftAggregation => target[e] as f64 - before,
+                        };
+                    if form == UpdateForm::SemiGradient {
+                        // Each environment's update lands before the next one's.
+                        if k == 0 {
+                            want5 += std::mem::take(&mut add[0]);
+                        } else {
+                            want6 += std::mem::take(&mut add[1]);
+                        }
+                    }
+                }
+                want5 += add[0];
+                want6 += add[1];
+                let th = cpu.theta();
+                let v = cpu.visits();
+                let what = format!("{form:?} round {round}");
+                assert!((v[x * na + 5] as f64 - n).abs() < 1e-7, "{what}: count");
+                assert!(
+                    (th[x * na + 5] as f64 - want5).abs() < 1e-6,
+                    "{what}: theta 5"
+                );
+                assert!(
+                    (th[x * na + 6] as f64 - want6).abs() < 1e-6,
+                    "{what}: theta 6"
+                );
+                assert_eq!(v[x * na + 7], 0.0, "{what}: an action not played counts 0");
+            }
+            // Three updates on entry 5 against one on entry 6: 5's step is now the smaller.
+            let v = cpu.visits();
+            assert!(step.alpha(v[x * na + 5]) < step.alpha(v[x * na + 6]));
+        }
     }
 }
 
@@ -1168,15 +1252,28 @@ mod learning {
             metric: Metric::L2,
             plays: t.history.len(),
             resume: None,
+            visits: false,
         };
-        let bytes = caql::checkpoint::encode(&header, &t.theta, &t.history);
-        let (h2, th2, hist2) = caql::checkpoint::decode(&bytes, Path::new("p.bin")).unwrap();
-        assert_eq!(h2, header);
-        assert_eq!(th2, t.theta);
-        assert_eq!(
-            hist2.in_order().collect::<Vec<_>>(),
-            t.history.in_order().collect::<Vec<_>>()
-        );
+        let counts: Vec<f32> = (0..t.theta.len()).map(|k| k as f32 * 0.5).collect();
+        for visits in [None, Some(&counts[..])] {
+            let bytes = caql::checkpoint::encode(&header, &t.theta, visits, &t.history);
+            let back = caql::checkpoint::decode(&bytes, Path::new("p.bin")).unwrap();
+            assert_eq!(back.header.visits, visits.is_some());
+            assert_eq!(
+                back.header,
+                caql::checkpoint::Header {
+                    visits: visits.is_some(),
+                    ..header.clone()
+                }
+            );
+            assert_eq!(back.theta, t.theta);
+            assert_eq!(back.visits.as_deref(), visits);
+            assert_eq!(
+                back.history.in_order().collect::<Vec<_>>(),
+                t.history.in_order().collect::<Vec<_>>()
+            );
+        }
+        let bytes = caql::checkpoint::encode(&header, &t.theta, Some(&counts), &t.history);
         for cut in [0, 10, bytes.len() / 2, bytes.len() - 1] {
             let e = caql::checkpoint::decode(&bytes[..cut], Path::new("p.bin"))
                 .unwrap_err()
@@ -1687,16 +1784,27 @@ mod gpu_kernels {
             );
             assert_eq!(f32s(&got[3], e * j), want, "{} belief_reset", c.name);
 
-            for form in [0u32, 1] {
+            for (form, step) in [(0u32, 0u32), (1, 0), (0, 1), (1, 1)] {
                 let mut p = c.p;
                 p.form = form;
+                (p.step, p.alpha0, p.alpha_scale, p.alpha_power) = (step, 0.5, 3.0, 0.6);
                 let mut theta = c.theta.clone();
                 let mut add = vec![0.0f32; j * na];
                 let zeros = vec![0.0f32; j * na];
+                // Counts already under way, so that each entry's step differs.
+                let start: Vec<f32> = (0..j * na).map(|k| (k % 5) as f32 * 0.75).collect();
+                let mut visits = start.clone();
                 theta_update::accumulate(
-                    &p, &c.actions, &c.coeff, &c.target, &c.beliefs, &mut theta, &mut add,
+                    &p,
+                    &c.actions,
+                    &c.coeff,
+                    &c.target,
+                    &c.beliefs,
+                    &mut theta,
+                    &mut add,
+                    &mut visits,
                 );
-                let bufs: [&[u8]; 7] = [
+                let bufs: [&[u8]; 8] = [
                     bytemuck::bytes_of(&p),
                     cast_slice(&c.actions),
                     cast_slice(&c.coeff),
@@ -1704,9 +1812,10 @@ mod gpu_kernels {
                     cast_slice(&c.beliefs),
                     cast_slice(&c.theta),
                     cast_slice(&zeros),
+                    cast_slice(&start),
                 ];
                 let got = run(g, &gpu::THETA_UPDATE, 0, &c, &bufs);
-                let what = format!("{} theta_update form {form}", c.name);
+                let what = format!("{} theta_update form {form} step {step}", c.name);
                 close(
                     &format!("{what} theta"),
                     &f32s(&got[5], j * na),
@@ -1721,10 +1830,20 @@ mod gpu_kernels {
                     1e-4,
                     1e-5,
                 );
+                close(
+                    &format!("{what} visits"),
+                    &f32s(&got[7], j * na),
+                    &visits,
+                    1e-6,
+                    1e-6,
+                );
+                if step == 0 {
+                    assert_eq!(visits, start, "{what}: step 0 counts nothing");
+                }
                 if form == 1 {
                     theta_update::apply(&mut theta, &mut add);
                     let (t1, a1) = (f32s(&got[5], j * na), f32s(&got[6], j * na));
-                    let bufs: [&[u8]; 7] = [
+                    let bufs: [&[u8]; 8] = [
                         bytemuck::bytes_of(&p),
                         cast_slice(&c.actions),
                         cast_slice(&c.coeff),
@@ -1732,6 +1851,7 @@ mod gpu_kernels {
                         cast_slice(&c.beliefs),
                         cast_slice(&t1),
                         cast_slice(&a1),
+                        cast_slice(&start),
                     ];
                     let got = run(g, &gpu::THETA_UPDATE, 1, &c, &bufs);
                     close(
@@ -1808,6 +1928,7 @@ mod gpu_kernels {
         steps: usize,
         seed: u64,
         form: UpdateForm,
+        step: StepSize,
     ) -> (Vec<f32>, Vec<BeliefKey>) {
         let e = backend.envs();
         let na = g.joint_actions;
@@ -1842,7 +1963,7 @@ mod gpu_kernels {
             trace.extend(&qn);
             let coeff: Vec<f32> = (0..e).map(|i| 0.1 * (i % 3) as f32).collect();
             let target: Vec<f32> = (0..e).map(|i| i as f32).collect();
-            backend.learn(form, &us, &coeff, &target);
+            backend.learn(form, step, &us, &coeff, &target);
             let done: Vec<usize> = (0..e).filter(|&i| skip[i] || i % 11 == 0).collect();
             for &i in &done {
                 xs[i] = g.start_state();
@@ -1850,19 +1971,29 @@ mod gpu_kernels {
             backend.reset(&done);
         }
         trace.extend(backend.theta());
+        trace.extend(backend.visits());
         (trace, key_trace)
     }
 
     #[test]
     fn gpu_backend_steps_like_the_cpu_backend() {
         let Some(gpu) = device() else { return };
-        for (g, e) in [(game(2, CAMERA), 65), (game(3, CAMERA), 5)] {
+        let visits = StepSize::Visits {
+            alpha0: 0.5,
+            scale: 2.0,
+            power: 0.6,
+        };
+        for (g, e, step) in [
+            (game(2, CAMERA), 65, StepSize::InCoeff),
+            (game(2, CAMERA), 65, visits),
+            (game(3, CAMERA), 5, visits),
+        ] {
             let mut cpu = CpuBackend::new(g.clone(), e);
             let mut dev = caql::gpu::backend::GpuBackend::new(gpu.clone(), g.clone(), e).unwrap();
-            let (want, want_keys) = drive(&mut cpu, &g, 15, 9, UpdateForm::SemiGradient);
-            let (got, got_keys) = drive(&mut dev, &g, 15, 9, UpdateForm::SemiGradient);
+            let (want, want_keys) = drive(&mut cpu, &g, 15, 9, UpdateForm::SemiGradient, step);
+            let (got, got_keys) = drive(&mut dev, &g, 15, 9, UpdateForm::SemiGradient, step);
             close(
-                &format!("{} robots, E={e}: trace", g.robots),
+                &format!("{} robots, E={e}, {step:?}: trace", g.robots),
                 &got,
                 &want,
                 1e-3,
@@ -1893,15 +2024,28 @@ mod gpu_kernels {
     fn a_gpu_backend_split_into_chunks_steps_like_the_cpu_backend() {
         let Some(gpu) = device() else { return };
         let g = game(2, CAMERA);
+        let visits = StepSize::Visits {
+            alpha0: 0.5,
+            scale: 2.0,
+            power: 0.6,
+        };
         for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
-            let mut cpu = CpuBackend::new(g.clone(), 37);
-            let mut dev =
-                caql::gpu::backend::GpuBackend::with_chunk_limit(gpu.clone(), g.clone(), 37, 8)
-                    .unwrap();
-            assert!(dev.describe().contains("5 chunks"), "{}", dev.describe());
-            let (want, _) = drive(&mut cpu, &g, 12, 4, form);
-            let (got, _) = drive(&mut dev, &g, 12, 4, form);
-            close(&format!("chunks, {form:?}"), &got, &want, 1e-3, 1e-4);
+            for step in [StepSize::InCoeff, visits] {
+                let mut cpu = CpuBackend::new(g.clone(), 37);
+                let mut dev =
+                    caql::gpu::backend::GpuBackend::with_chunk_limit(gpu.clone(), g.clone(), 37, 8)
+                        .unwrap();
+                assert!(dev.describe().contains("5 chunks"), "{}", dev.describe());
+                let (want, _) = drive(&mut cpu, &g, 12, 4, form, step);
+                let (got, _) = drive(&mut dev, &g, 12, 4, form, step);
+                close(
+                    &format!("chunks, {form:?}, {step:?}"),
+                    &got,
+                    &want,
+                    1e-3,
+                    1e-4,
+                );
+            }
         }
     }
 
@@ -1948,7 +2092,7 @@ mod gpu_kernels {
 /// a process killed while writing one leaves the previous one loadable.
 mod resume {
     use super::*;
-    use caql::config::Method;
+    use caql::config::{AlphaBy, Method};
     use caql::learn::train::{self, CurveRow, Trainer};
     use std::process::Command;
 
@@ -1969,9 +2113,14 @@ mod resume {
     #[test]
     fn a_resumed_run_ends_bit_identical() {
         let g = game(2, CAMERA);
-        for method in [Method::Caql, Method::NoCoord] {
+        for (method, alpha_by) in [
+            (Method::Caql, AlphaBy::Visits),
+            (Method::Caql, AlphaBy::Transitions),
+            (Method::NoCoord, AlphaBy::Visits),
+        ] {
             let mut c = Config::default();
             c.learn.method = method;
+            c.learn.alpha_by = alpha_by;
             c.learn.transitions = 3000;
             c.learn.envs = 5;
             c.learn.log_every = 250;
@@ -1981,7 +2130,8 @@ mod resume {
             for stop_at in [5, 1205, 2995] {
                 let mut first = Trainer::new(&c, &g, &Device::Cpu).unwrap();
                 first.run(stop_at, &mut |_, _| {}, &|| false);
-                let (theta, snap) = first.snapshot();
+                let (theta, visits, snap) = first.snapshot();
+                assert_eq!(visits.is_some(), alpha_by == AlphaBy::Visits);
                 let header = caql::checkpoint::Header {
                     scenario: "small".into(),
                     method: method.name().into(),
@@ -1992,14 +2142,38 @@ mod resume {
                     metric: first.history.metric(),
                     plays: first.history.len(),
                     resume: Some(snap),
+                    visits: false,
                 };
-                let bytes = caql::checkpoint::encode(&header, &theta, &first.history);
+                let bytes =
+                    caql::checkpoint::encode(&header, &theta, visits.as_deref(), &first.history);
                 drop(first);
-                let (h, theta, history) =
-                    caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
-                let mut second =
-                    Trainer::resume(&c, &g, &Device::Cpu, &theta, history, h.resume.unwrap())
-                        .unwrap();
+                let saved = caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
+                if alpha_by == AlphaBy::Visits {
+                    // Without the counts the run could not go on as it was: refused, not guessed.
+                    let e = Trainer::resume(
+                        &c,
+                        &g,
+                        &Device::Cpu,
+                        &saved.theta,
+                        None,
+                        saved.history.clone(),
+                        saved.header.resume.clone().unwrap(),
+                    )
+                    .err()
+                    .expect("no counts, no resume")
+                    .to_string();
+                    assert!(e.contains("learn.alpha_by"), "{e}");
+                }
+                let mut second = Trainer::resume(
+                    &c,
+                    &g,
+                    &Device::Cpu,
+                    &saved.theta,
+                    saved.visits.as_deref(),
+                    saved.history,
+                    saved.header.resume.unwrap(),
+                )
+                .unwrap();
                 second.run(c.learn.transitions, &mut |_, _| {}, &|| false);
                 let resumed = second.finish();
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -2252,10 +2426,15 @@ mod resume {
             std::thread::sleep(std::time::Duration::from_millis(delay_ms));
             child.kill().unwrap();
             child.wait().unwrap();
-            let (h, theta, _) = caql::checkpoint::read(&run.join("checkpoint.bin"))
+            let saved = caql::checkpoint::read(&run.join("checkpoint.bin"))
                 .unwrap_or_else(|e| panic!("after a kill at {delay_ms} ms: {e}"));
-            assert_eq!(theta.len(), h.joint_states * h.joint_actions);
+            let h = &saved.header;
+            assert_eq!(saved.theta.len(), h.joint_states * h.joint_actions);
             assert!(h.resume.is_some());
+            assert!(
+                h.visits,
+                "the default step size counts visits, so the checkpoint holds them"
+            );
             loaded += 1;
         }
         assert_eq!(loaded, 5);

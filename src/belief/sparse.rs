@@ -9,7 +9,7 @@
 //! parameter update is applied in environment order, so results do not depend on the number
 //! of threads.
 
-use crate::backend::{Backend, FilterReport, UpdateForm};
+use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::history::{BeliefKey, KEY_LEN};
 use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
 use rayon::prelude::*;
@@ -80,6 +80,8 @@ pub struct CpuBackend {
     theta: Vec<f32>,
     /// Soft aggregation's pending additions, kept so a step allocates nothing.
     adds: Vec<(usize, f32)>,
+    /// `StepSize::Visits` counts, one per entry of theta; empty until the first such update.
+    visits: Vec<f32>,
 }
 
 impl CpuBackend {
@@ -116,6 +118,7 @@ impl CpuBackend {
             beliefs,
             theta,
             adds: Vec::new(),
+            visits: Vec::new(),
         }
     }
 
@@ -390,9 +393,30 @@ impl Backend for CpuBackend {
         report
     }
 
-    fn learn(&mut self, form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]) {
+    fn learn(
+        &mut self,
+        form: UpdateForm,
+        step: StepSize,
+        actions: &[u32],
+        coeff: &[f32],
+        target: &[f32],
+    ) {
         let na = self.game.joint_actions;
         let mut theta = std::mem::take(&mut self.theta);
+        let mut visits = std::mem::take(&mut self.visits);
+        let counted = matches!(step, StepSize::Visits { .. });
+        if counted && visits.is_empty() {
+            visits = vec![0.0; theta.len()];
+        }
+        // The step size of entry k for this environment's update, its count first raised.
+        let mut alpha = |k: usize, p: f32| {
+            if counted {
+                visits[k] += p;
+                step.alpha(visits[k])
+            } else {
+                1.0
+            }
+        };
         match form {
             UpdateForm::SemiGradient => {
                 for (e, b) in self.prev.iter().enumerate() {
@@ -400,7 +424,10 @@ impl Backend for CpuBackend {
                         continue;
                     }
                     let a = actions[e] as usize;
-                    self.for_each_entry(b, |x, p| theta[x * na + a] += coeff[e] * p);
+                    self.for_each_entry(b, |x, p| {
+                        let k = x * na + a;
+                        theta[k] += alpha(k, p) * coeff[e] * p
+                    });
                 }
             }
             UpdateForm::SoftAggregation => {
@@ -413,7 +440,8 @@ impl Backend for CpuBackend {
                     }
                     let a = actions[e] as usize;
                     self.for_each_entry(b, |x, p| {
-                        adds.push((x * na + a, coeff[e] * p * (target[e] - theta[x * na + a])))
+                        let k = x * na + a;
+                        adds.push((k, alpha(k, p) * coeff[e] * p * (target[e] - theta[k])))
                     });
                 }
                 for &(k, v) in &adds {
@@ -423,6 +451,20 @@ impl Backend for CpuBackend {
             }
         }
         self.theta = theta;
+        self.visits = visits;
+    }
+
+    fn visits(&mut self) -> Vec<f32> {
+        if self.visits.is_empty() {
+            vec![0.0; self.theta.len()]
+        } else {
+            self.visits.clone()
+        }
+    }
+
+    fn set_visits(&mut self, visits: &[f32]) {
+        assert_eq!(visits.len(), self.theta.len(), "visits have J * U entries");
+        self.visits = visits.to_vec();
     }
 
     fn save_beliefs(&mut self) -> Vec<SparseBelief> {

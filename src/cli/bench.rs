@@ -128,6 +128,8 @@ fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Val
     let mut keys = vec![BeliefKey::default(); e];
     let coeff = vec![1e-3f32; e];
     let target = vec![0.0f32; e];
+    // The default step size, which counts each entry's visits.
+    let step = Config::default().step_size(0).0;
     let (mut filter, mut observe, mut key, mut learn, mut steps) = (0.0, 0.0, 0.0, 0.0, 0u64);
     // Warm up: beliefs leave the initial one, which is diffuse.
     for _ in 0..3 {
@@ -143,7 +145,13 @@ fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Val
         let t2 = Instant::now();
         backend.observe(0.5, &mut q, &mut mask, Some(&mut keys));
         let t3 = Instant::now();
-        backend.learn(UpdateForm::SemiGradient, &sim.actions, &coeff, &target);
+        backend.learn(
+            UpdateForm::SemiGradient,
+            step,
+            &sim.actions,
+            &coeff,
+            &target,
+        );
         backend.reset(&goals);
         let _ = backend.theta().len();
         let t4 = Instant::now();

@@ -601,7 +601,12 @@ pub(crate) fn train_run(
         return Ok(trained);
     }
     let mut trainer = if resume {
-        let (header, theta, history) = checkpoint::read(&ck_path)?;
+        let checkpoint::Saved {
+            header,
+            theta,
+            visits,
+            history,
+        } = checkpoint::read(&ck_path)?;
         let snap = header.resume.ok_or_else(|| {
             Error::invalid(ck_path.display().to_string(), "holds no resume state")
         })?;
@@ -615,7 +620,7 @@ pub(crate) fn train_run(
             )
             .into());
         }
-        train::Trainer::resume(cfg, &game, device, &theta, history, snap)
+        train::Trainer::resume(cfg, &game, device, &theta, visits.as_deref(), history, snap)
             .map_err(|e| anyhow::anyhow!("{}: {e}", ck_path.display()))?
     } else {
         let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
@@ -639,11 +644,11 @@ pub(crate) fn train_run(
         };
         trainer.run(next, &mut |d, _| pb.set_position(d), &stop);
         if stop() || trainer.t() < total {
-            let (theta, snap) = trainer.snapshot();
+            let (theta, visits, snap) = trainer.snapshot();
             let header = header_of(cfg, &game, &trainer.history, trainer.t(), Some(snap));
             checkpoint::write_atomic(
                 &ck_path,
-                &checkpoint::encode(&header, &theta, &trainer.history),
+                &checkpoint::encode(&header, &theta, visits.as_deref(), &trainer.history),
             )?;
             write_curve(dir, &trainer.curve)?;
         }
@@ -700,6 +705,7 @@ fn header_of(
         metric: history.metric(),
         plays: history.len(),
         resume,
+        visits: false,
     }
 }
 
@@ -734,7 +740,7 @@ fn write_run(
     let header = header_of(cfg, game, &trained.history, trained.transitions, None);
     w(
         "params.bin",
-        &checkpoint::encode(&header, &trained.theta, &trained.history),
+        &checkpoint::encode(&header, &trained.theta, None, &trained.history),
     )?;
     Ok(())
 }
@@ -795,7 +801,12 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String], rule: Option<&str>) -> Result
     } else {
         run.join("params.bin")
     };
-    let (header, theta, history) = checkpoint::read(&params)?;
+    let checkpoint::Saved {
+        header,
+        theta,
+        history,
+        ..
+    } = checkpoint::read(&params)?;
     if header.joint_states != game.joint_states || header.joint_actions != game.joint_actions {
         return Err(Error::invalid(
             params.display().to_string(),

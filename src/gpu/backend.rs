@@ -14,7 +14,7 @@ use super::{
     Access, BELIEF_KEY, BELIEF_NORMALISE, BELIEF_PREDICT, BELIEF_RESET, Gpu, KernelSpec, Q_VALUES,
     THETA_UPDATE, VIRTUAL_GAME,
 };
-use crate::backend::{Backend, FilterReport, UpdateForm};
+use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::belief::sparse::SparseBelief;
 use crate::error::{Error, Result};
 use crate::history::BeliefKey;
@@ -148,6 +148,9 @@ pub struct GpuBackend {
     kernels: Kernels,
     chunks: Vec<Chunk>,
     theta: wgpu::Buffer,
+    /// `StepSize::Visits` counts, theta's shape.
+    visits: wgpu::Buffer,
+    /// Reads back theta or the visit counts.
     theta_read: wgpu::Buffer,
     /// Index of the current belief buffer.
     cur: usize,
@@ -238,6 +241,7 @@ impl GpuBackend {
         let initial = init(device, "initial", bytemuck::cast_slice(&tables.initial));
         let theta = storage(device, "theta", j * na * 4);
         let theta_add = storage(device, "theta_add", j * na * 4);
+        let visits = storage(device, "visits", j * na * 4);
         let theta_read = staging(device, "theta_read", j * na * 4);
         let kernels = Kernels {
             predict: kernel(device, &BELIEF_PREDICT),
@@ -306,6 +310,7 @@ impl GpuBackend {
                         &beliefs[c],
                         &theta,
                         &theta_add,
+                        &visits,
                     ],
                 )
             });
@@ -346,6 +351,7 @@ impl GpuBackend {
             kernels,
             chunks,
             theta,
+            visits,
             theta_read,
             cur: 0,
             pending_learn: None,
@@ -357,6 +363,21 @@ impl GpuBackend {
         // theta starts at zero (fresh buffers are zeroed) and every belief at the initial one.
         b.flush();
         Ok(b)
+    }
+
+    /// theta (`true`) or the visit counts, read back whole.
+    fn read_table(&mut self, theta: bool) -> Vec<f32> {
+        self.flush();
+        let src = if theta { &self.theta } else { &self.visits };
+        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(src, 0, &self.theta_read, 0, None);
+        self.gpu.queue.submit([enc.finish()]);
+        let mut out = Vec::new();
+        self.read_back(&[&self.theta_read], |_, bytes| {
+            out = bytemuck::cast_slice::<u8, f32>(bytes).to_vec();
+        });
+        out.truncate(self.game.joint_states * self.game.joint_actions);
+        out
     }
 
     fn envs_total(&self) -> usize {
@@ -475,16 +496,7 @@ impl Backend for GpuBackend {
     }
 
     fn theta(&mut self) -> Vec<f32> {
-        self.flush();
-        let mut enc = self.gpu.device.create_command_encoder(&Default::default());
-        enc.copy_buffer_to_buffer(&self.theta, 0, &self.theta_read, 0, None);
-        self.gpu.queue.submit([enc.finish()]);
-        let mut out = Vec::new();
-        self.read_back(&[&self.theta_read], |_, bytes| {
-            out = bytemuck::cast_slice::<u8, f32>(bytes).to_vec();
-        });
-        out.truncate(self.game.joint_states * self.game.joint_actions);
-        out
+        self.read_table(true)
     }
 
     fn reset(&mut self, envs: &[usize]) {
@@ -662,7 +674,14 @@ impl Backend for GpuBackend {
         report
     }
 
-    fn learn(&mut self, form: UpdateForm, actions: &[u32], coeff: &[f32], target: &[f32]) {
+    fn learn(
+        &mut self,
+        form: UpdateForm,
+        step: StepSize,
+        actions: &[u32],
+        coeff: &[f32],
+        target: &[f32],
+    ) {
         // The actions buffer already holds this step's actions (written by `filter`).
         debug_assert_eq!(actions.len(), self.envs_total());
         for c in &mut self.chunks {
@@ -677,8 +696,37 @@ impl Backend for GpuBackend {
                 UpdateForm::SemiGradient => 0,
                 UpdateForm::SoftAggregation => 1,
             };
+            (
+                c.params.step,
+                c.params.alpha0,
+                c.params.alpha_scale,
+                c.params.alpha_power,
+            ) = match step {
+                StepSize::InCoeff => (0, 0.0, 1.0, 0.0),
+                StepSize::Visits {
+                    alpha0,
+                    scale,
+                    power,
+                } => (1, alpha0, scale, power),
+            };
         }
         self.pending_learn = Some(form);
+    }
+
+    fn visits(&mut self) -> Vec<f32> {
+        self.read_table(false)
+    }
+
+    fn set_visits(&mut self, visits: &[f32]) {
+        assert_eq!(
+            visits.len(),
+            self.game.joint_states * self.game.joint_actions,
+            "visits have J * U entries"
+        );
+        self.flush();
+        self.gpu
+            .queue
+            .write_buffer(&self.visits, 0, bytemuck::cast_slice(visits));
     }
 
     fn save_beliefs(&mut self) -> Vec<SparseBelief> {

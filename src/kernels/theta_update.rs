@@ -10,6 +10,7 @@ pub fn accumulate(
     belief: &[f32],
     theta: &mut [f32],
     theta_add: &mut [f32],
+    visits: &mut [f32],
 ) {
     let (j, na) = (p.j(), p.u());
     for e in 0..p.e() {
@@ -21,10 +22,15 @@ pub fn accumulate(
                 continue;
             }
             let k = y * na + actions[e] as usize;
+            let mut alpha = 1.0f32;
+            if p.step == 1 {
+                visits[k] += b;
+                alpha = p.alpha0 * (1.0 + visits[k] / p.alpha_scale).powf(-p.alpha_power);
+            }
             if p.form == 0 {
-                theta[k] += coeff[e] * b;
+                theta[k] += alpha * coeff[e] * b;
             } else {
-                theta_add[k] += coeff[e] * b * (target[e] - theta[k]);
+                theta_add[k] += alpha * coeff[e] * b * (target[e] - theta[k]);
             }
         }
     }

@@ -206,7 +206,8 @@ impl Envs {
             )
             .fallbacks as u64;
         if learn {
-            let alpha = cfg.alpha(t) as f32;
+            let (step, alpha) = cfg.step_size(t);
+            let alpha = alpha as f32;
             let gamma = self.game.gamma as f32;
             let (coeff, target) = (&mut self.coeff, &mut self.target);
             coeff.fill(0.0);
@@ -235,7 +236,7 @@ impl Envs {
                 Form::SemiGradient => UpdateForm::SemiGradient,
                 Form::SoftAggregation => UpdateForm::SoftAggregation,
             };
-            self.backend.learn(form, &self.actions, coeff, target);
+            self.backend.learn(form, step, &self.actions, coeff, target);
         }
         if use_history && (learn || cfg.eval.history == EvalHistory::Extend) {
             for e in (0..e_count).filter(|&e| !done[e]) {

@@ -124,10 +124,20 @@ impl<'a> Trainer<'a> {
         game: &Arc<TeamGame>,
         device: &Device,
         theta: &[f32],
+        visits: Option<&[f32]>,
         history: History,
         snap: Snapshot,
     ) -> Result<Trainer<'a>> {
         let e = cfg.learn.envs;
+        let counted = cfg.learn.alpha_by == crate::config::AlphaBy::Visits;
+        if counted && visits.is_none() {
+            return Err(crate::error::Error::invalid(
+                "checkpoint",
+                "holds no visit counts, which learn.alpha_by = \"visits\" needs (it was written \
+                 by a run that counted transitions, or by an older caql); to go on as it ran, set \
+                 learn.alpha_by = \"transitions\" in the run's config.toml",
+            ));
+        }
         let n = game.robots;
         let fits = snap.states.len() == e
             && snap.env_rng.len() == e
@@ -145,6 +155,9 @@ impl<'a> Trainer<'a> {
             ));
         }
         let mut tr = Trainer::start(cfg, game, device, Some(theta))?;
+        if let (true, Some(v)) = (counted, visits) {
+            tr.envs.backend.set_visits(v);
+        }
         tr.envs.backend.load_beliefs(&snap.beliefs);
         tr.envs.states = snap.states;
         if snap.episode_steps.len() == e {
@@ -219,8 +232,9 @@ impl<'a> Trainer<'a> {
         }
     }
 
-    /// theta and the saved state, between steps.
-    pub fn snapshot(&mut self) -> (Vec<f32>, Snapshot) {
+    /// theta, the visit counts (when the step size counts visits) and the saved state, between
+    /// steps.
+    pub fn snapshot(&mut self) -> (Vec<f32>, Option<Vec<f32>>, Snapshot) {
         let seed = self.cfg.learn.seed;
         let snap = Snapshot {
             totals: self.totals,
@@ -236,7 +250,9 @@ impl<'a> Trainer<'a> {
             beliefs: self.envs.backend.save_beliefs(),
             episode_steps: self.envs.episode_steps.clone(),
         };
-        (self.envs.backend.theta(), snap)
+        let visits = (self.cfg.learn.alpha_by == crate::config::AlphaBy::Visits)
+            .then(|| self.envs.backend.visits());
+        (self.envs.backend.theta(), visits, snap)
     }
 
     pub fn finish(mut self) -> Trained {

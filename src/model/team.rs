@@ -84,7 +84,7 @@ pub fn belief_bytes(joint_states: usize) -> u128 {
 
 impl TeamGame {
     /// Builds the game, refusing (before allocating anything sized by the joint space) one whose
-    /// parameter table or belief would pass `memory_limit` bytes.
+    /// parameter table, its visit counts and a belief would pass `memory_limit` bytes.
     pub fn new(
         map: Map,
         robots: usize,
@@ -124,7 +124,7 @@ impl TeamGame {
         let s1 = 4 * map.cells;
         let joint_states = (s1 as u128).pow(robots as u32);
         let joint_actions = 4usize.pow(robots as u32);
-        let need = joint_states * joint_actions as u128 * 4
+        let need = 2 * joint_states * joint_actions as u128 * 4
             + belief_bytes(joint_states.min(usize::MAX as u128) as usize);
         if need > memory_limit {
             return Err(Error::TooLarge {
