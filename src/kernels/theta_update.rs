@@ -2,6 +2,8 @@
 
 use super::layout::Params;
 
+// One argument per binding of the shader's entry point.
+#[allow(clippy::too_many_arguments)]
 pub fn accumulate(
     p: &Params,
     actions: &[u32],
