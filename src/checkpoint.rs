@@ -1,9 +1,11 @@
-//! Saved parameters: theta and the ABAP history, in one versioned, checksummed file written
-//! atomically (temporary file, fsync, rename), so a crash mid-write leaves the previous file.
+//! Saved parameters: theta, the step sizes' visit counts (in a mid-run checkpoint) and the ABAP
+//! history, in one versioned, checksummed file written atomically (temporary file, fsync,
+//! rename), so a crash mid-write leaves the previous file.
 //!
 //! Layout (little endian): magic `CAQLPARM`, version u32, header length u64, JSON header,
-//! theta as f32, the visit counts as f32 (when the header's `visits` says so), the plays (key length u8, 16 indices u32, 16 probabilities f32, action u32,
-//! time u64), then an FNV-1a 64 checksum of everything before it.
+//! theta as f32, the visit counts as f32 (when the header's `visits` says so), the plays (key
+//! length u8, 16 indices u32, 16 probabilities f32, action u32, time u64), then an FNV-1a 64
+//! checksum of everything before it.
 
 use crate::error::{Error, Result};
 use crate::history::{BeliefKey, History, KEY_LEN, Metric, Play};
