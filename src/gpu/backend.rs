@@ -380,6 +380,20 @@ impl GpuBackend {
         out
     }
 
+    /// Writes theta (`true`) or the visit counts, whole.
+    fn write_table(&mut self, theta: bool, data: &[f32]) {
+        assert_eq!(
+            data.len(),
+            self.game.joint_states * self.game.joint_actions,
+            "theta and its visit counts have J * U entries"
+        );
+        self.flush();
+        let dst = if theta { &self.theta } else { &self.visits };
+        self.gpu
+            .queue
+            .write_buffer(dst, 0, bytemuck::cast_slice(data));
+    }
+
     fn envs_total(&self) -> usize {
         self.chunks.iter().map(|c| c.envs).sum()
     }
@@ -484,15 +498,7 @@ impl Backend for GpuBackend {
     }
 
     fn set_theta(&mut self, theta: &[f32]) {
-        assert_eq!(
-            theta.len(),
-            self.game.joint_states * self.game.joint_actions,
-            "theta has J * U entries"
-        );
-        self.flush();
-        self.gpu
-            .queue
-            .write_buffer(&self.theta, 0, bytemuck::cast_slice(theta));
+        self.write_table(true, theta);
     }
 
     fn theta(&mut self) -> Vec<f32> {
@@ -718,15 +724,7 @@ impl Backend for GpuBackend {
     }
 
     fn set_visits(&mut self, visits: &[f32]) {
-        assert_eq!(
-            visits.len(),
-            self.game.joint_states * self.game.joint_actions,
-            "visits have J * U entries"
-        );
-        self.flush();
-        self.gpu
-            .queue
-            .write_buffer(&self.visits, 0, bytemuck::cast_slice(visits));
+        self.write_table(false, visits);
     }
 
     fn save_beliefs(&mut self) -> Vec<SparseBelief> {
