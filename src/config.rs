@@ -115,9 +115,12 @@ pub struct LearnConfig {
     /// `tau_t = tau0 / (1 + t / tau_scale)` (Boltzmann temperature of exploration).
     pub tau0: f64,
     pub tau_scale: f64,
-    /// `delta_t = delta0 (1 + t / delta_scale)^(-1/4)`.
+    /// `delta_t = delta0 (1 + t / delta_scale)^(-delta_power)`.
     pub delta0: f64,
     pub delta_scale: f64,
+    /// Below 1/2, so that `sqrt(log log t / t) / delta_t -> 0` (SPEC section 4).
+    #[serde(default = "default_delta_power")]
+    pub delta_power: f64,
     /// Learning-curve rows every this many transitions.
     pub log_every: u64,
     /// Steps after which a learning episode without the goal restarts from the start
@@ -146,6 +149,10 @@ fn default_alpha_by() -> AlphaBy {
 
 fn default_alpha_visits_scale() -> f64 {
     10.0
+}
+
+fn default_delta_power() -> f64 {
+    0.25
 }
 
 fn default_uninformed() -> Uninformed {
@@ -213,6 +220,7 @@ impl Default for Config {
                 tau_scale: 200_000.0,
                 delta0: 0.2,
                 delta_scale: 100_000.0,
+                delta_power: default_delta_power(),
                 log_every: 10_000,
                 checkpoint_every: 200_000,
                 episode_limit: 1000,
@@ -369,6 +377,15 @@ impl Config {
                 format!("must be a number >= 0, not {}", l.delta0),
             );
         }
+        if !(l.delta_power > 0.0 && l.delta_power < 0.5) {
+            return bad(
+                "learn.delta_power",
+                format!(
+                    "must be in (0, 0.5) so that sqrt(log log t / t) / delta_t -> 0, not {}",
+                    l.delta_power
+                ),
+            );
+        }
         if l.log_every == 0 {
             return bad("learn.log_every", "must be at least 1".into());
         }
@@ -409,7 +426,7 @@ impl Config {
         self.learn.tau0 / (1.0 + t as f64 / self.learn.tau_scale)
     }
     pub fn delta(&self, t: u64) -> f64 {
-        self.learn.delta0 * (1.0 + t as f64 / self.learn.delta_scale).powf(-0.25)
+        self.learn.delta0 * (1.0 + t as f64 / self.learn.delta_scale).powf(-self.learn.delta_power)
     }
 
     pub fn to_toml(&self) -> String {

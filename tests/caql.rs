@@ -956,6 +956,8 @@ mod config {
             ("learn.alpha0=-3", "--set learn.alpha0:"),
             ("learn.envs=-3", "--set learn.envs:"),
             ("game.robots=9", "--set game.robots:"),
+            // At 1/2 or above, delta_t would shrink too fast for SPEC's condition.
+            ("learn.delta_power=0.5", "--set learn.delta_power:"),
         ] {
             let e = Config::from_text(None, "c.toml", &[set.into()])
                 .unwrap_err()

@@ -409,10 +409,17 @@ impl Backend for CpuBackend {
             visits = vec![0.0; theta.len()];
         }
         // The step size of entry k for this environment's update, its count first raised.
+        // Entries reached only through the initial belief share their count bit for bit, and
+        // the step is a function of the count, so the last `powf` is kept: the same bits.
+        let mut last = (f32::NAN.to_bits(), 1.0f32);
         let mut alpha = |k: usize, p: f32| {
             if counted {
                 visits[k] += p;
-                step.alpha(visits[k])
+                let n = visits[k].to_bits();
+                if n != last.0 {
+                    last = (n, step.alpha(visits[k]));
+                }
+                last.1
             } else {
                 1.0
             }
