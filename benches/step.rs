@@ -49,7 +49,7 @@ fn belief_q(c: &mut Criterion, device: &Device, label: &str) {
                 backend.observe(0.5, &mut q, &mut mask, None);
                 backend.learn(
                     UpdateForm::SemiGradient,
-                    StepSize::InCoeff,
+                    StepSize::Schedule { alpha: 0.1 },
                     &actions,
                     &vec![0.0; e],
                     &vec![0.0; e],

@@ -1,9 +1,12 @@
-// The step's summed parameter update on the beliefs before the step, one invocation per
-// joint state, environments taken in order. Semi-gradient (form 0): theta[y, a_e] +=
-// coeff_e b_e(y). Soft aggregation (form 1): the terms coeff_e b_e(y) (target_e - theta[y, a_e])
-// all read theta before the step, so they gather in `theta_add` and `apply` adds them.
-// With per-entry step sizes (step 1) each term is scaled by alpha0 (1 + n / scale)^(-power),
-// the entry's visit count n raised by b_e(y) first.
+// The step's batched parameter update on the beliefs before the step, one invocation per
+// joint state, environments taken in order (docs/model.md, "One update from many
+// environments"). Environment e gives entry k = (y, a_e) the weight w = alpha b_e(y) and the
+// term w c, where c is coeff_e (semi-gradient, form 0) or target_e - theta[k] (soft
+// aggregation, form 1, theta as before the step). `accumulate` gathers both sums in
+// `theta_add` and `theta_weight`; `apply` moves theta[k] by sum(w c) / max(1, sum(w)), so no
+// entry passes its targets however many environments share it. alpha is params.alpha0
+// (step 0), or the entry's own alpha0 (1 + n / scale)^(-power) (step 1), its visit count n
+// raised by b_e(y) first.
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> actions: array<u32>;
@@ -13,6 +16,7 @@
 @group(0) @binding(5) var<storage, read_write> theta: array<f32>;
 @group(0) @binding(6) var<storage, read_write> theta_add: array<f32>;
 @group(0) @binding(7) var<storage, read_write> visits: array<f32>;
+@group(0) @binding(8) var<storage, read_write> theta_weight: array<f32>;
 
 @compute @workgroup_size(BLOCK)
 fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -31,16 +35,18 @@ fn accumulate(@builtin(global_invocation_id) gid: vec3<u32>) {
             continue;
         }
         let k = y * na + actions[e];
-        var alpha = 1.0;
+        var alpha = params.alpha0;
         if params.step == 1u {
             visits[k] += b;
             alpha = params.alpha0 * pow(1.0 + visits[k] / params.alpha_scale, -params.alpha_power);
         }
-        if params.form == 0u {
-            theta[k] += alpha * c * b;
-        } else {
-            theta_add[k] += alpha * c * b * (target_value[e] - theta[k]);
+        let w = alpha * b;
+        var term = c;
+        if params.form == 1u {
+            term = target_value[e] - theta[k];
         }
+        theta_add[k] += w * term;
+        theta_weight[k] += w;
     }
 }
 
@@ -52,7 +58,12 @@ fn apply(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let na = params.joint_actions;
     for (var u = 0u; u < na; u++) {
-        theta[y * na + u] += theta_add[y * na + u];
-        theta_add[y * na + u] = 0.0;
+        let k = y * na + u;
+        let w = theta_weight[k];
+        if w != 0.0 {
+            theta[k] += theta_add[k] / max(1.0, w);
+        }
+        theta_add[k] = 0.0;
+        theta_weight[k] = 0.0;
     }
 }

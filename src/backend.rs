@@ -22,22 +22,23 @@ pub enum UpdateForm {
     SoftAggregation,
 }
 
-/// Where one update's step size comes from (SPEC section 4, step 6 leaves the schedule to us).
+/// Where one update's step size comes from (docs/model.md, "Step sizes"). In both cases
+/// `coeff` holds `delta` (semi-gradient) or 1 (soft aggregation).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum StepSize {
-    /// `coeff` already holds `alpha_t`, one step size for every entry.
-    InCoeff,
+    /// One step size `alpha_t` for every entry, from the transition count.
+    Schedule { alpha: f32 },
     /// Each entry `k` of theta has its own, `alpha0 (1 + n_k / scale)^(-power)`, where `n_k`
-    /// is the belief mass it has been updated with, this update's included; `coeff` holds
-    /// `delta` (semi-gradient) or 1 (soft aggregation). The backend keeps the counts.
+    /// is the belief mass it has been updated with, this update's included. The backend keeps
+    /// the counts.
     Visits { alpha0: f32, scale: f32, power: f32 },
 }
 
 impl StepSize {
-    /// The step size of an entry whose count is `n` (only for `Visits`).
+    /// The step size of an entry whose count is `n` (`Schedule` ignores it).
     pub fn alpha(self, n: f32) -> f32 {
         match self {
-            StepSize::InCoeff => 1.0,
+            StepSize::Schedule { alpha } => alpha,
             StepSize::Visits {
                 alpha0,
                 scale,
@@ -102,9 +103,12 @@ pub trait Backend: Send {
         skip: &[bool],
         q_next: Option<&mut [f32]>,
     ) -> FilterReport;
-    /// Adds the step's summed update to theta, for the beliefs as they were before the last
-    /// `filter`. `coeff[e]` is `alpha * delta` (semi-gradient) or `alpha` (soft aggregation,
-    /// then `target[e]` is used), with `alpha` as `step` says; environments with
+    /// Adds the step's batched update to theta, for the beliefs as they were before the last
+    /// `filter` (docs/model.md, "One update from many environments"). Each environment `e`
+    /// gives entry `k = (x, a_e)` the weight `w = alpha_k b_e(x)` and the term `w * c`, where
+    /// `c` is `coeff[e]` (semi-gradient: `delta`) or `target[e] - theta[k]` (soft aggregation,
+    /// theta as before the step); then `theta[k] += sum(w c) / max(1, sum(w))`, so that no
+    /// entry moves past its targets however many environments share it. Environments with
     /// `coeff[e] == 0` contribute nothing and count no visits. Environments are taken in
     /// order, so an entry's count and step size follow each environment's update in turn.
     fn learn(

@@ -95,15 +95,38 @@ pub fn encode(
     out
 }
 
-/// Writes `bytes` to `path` via a temporary file in the same folder, fsynced, then renamed.
+/// Writes `bytes` to `path` via a temporary file of its own in the same folder, fsynced, then
+/// renamed over `path`. The temporary name is unique to this process and call (a hidden name
+/// beside the target), so no other file is ever touched; on any error it is removed, and the
+/// error names `path`.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let io = |e| Error::io(&tmp, e);
-    let mut f = std::fs::File::create(&tmp).map_err(io)?;
-    f.write_all(bytes).map_err(io)?;
-    f.sync_all().map_err(io)?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let io = |e| Error::io(path, e);
+    if path.is_dir() {
+        return Err(io(std::io::Error::other("is a folder, not a file")));
+    }
+    let name = path
+        .file_name()
+        .ok_or_else(|| io(std::io::Error::other("names no file")))?;
+    let n = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".{}.{n}.tmp", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let written = (|| {
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
     if let Some(dir) = path.parent().and_then(|d| {
         std::fs::File::open(if d.as_os_str().is_empty() {
             Path::new(".")
@@ -172,7 +195,25 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
     };
     let theta = table();
     let visits = header.visits.then(&mut table);
-    let mut history = History::new(header.history_capacity.max(1), header.metric);
+    // The checksum says the bytes are as written, not that what was written makes sense.
+    if let Some(i) = theta.iter().position(|v| !v.is_finite()) {
+        return Err(bad(format!("theta entry {i} is {}", theta[i])));
+    }
+    if let Some(v) = &visits
+        && let Some(i) = v.iter().position(|n| !(n.is_finite() && *n >= 0.0))
+    {
+        return Err(bad(format!("visit count {i} is {}", v[i])));
+    }
+    if header.history_capacity == 0 || header.plays > header.history_capacity {
+        return Err(bad(format!(
+            "{} plays do not fit a history of capacity {}",
+            header.plays, header.history_capacity
+        )));
+    }
+    if let Some(snap) = &header.resume {
+        check_snapshot(&header, snap).map_err(bad)?;
+    }
+    let mut history = History::new(header.history_capacity, header.metric);
     for _ in 0..header.plays {
         let len = word(1)[0];
         let mut key = BeliefKey {
@@ -187,14 +228,34 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
         }
         let action = u32::from_le_bytes(word(4).try_into().unwrap());
         let time = u64::from_le_bytes(word(8).try_into().unwrap());
+        let n = (len as usize).min(KEY_LEN);
         if len == 0
             || len as usize > KEY_LEN
             || (action as usize) >= header.joint_actions
-            || key.idx[..len as usize]
+            || key.idx[..n]
                 .iter()
                 .any(|&x| x as usize >= header.joint_states)
         {
             return Err(bad("a stored play is out of range".into()));
+        }
+        if key.idx[..n].windows(2).any(|w| w[0] >= w[1]) {
+            return Err(bad(
+                "a stored play's key has unsorted or repeated joint states".into(),
+            ));
+        }
+        if let Some(p) = key.p[..n]
+            .iter()
+            .find(|p| !(p.is_finite() && **p >= 0.0 && **p <= 1.0 + 1e-4))
+        {
+            return Err(bad(format!(
+                "a stored play's key holds the probability {p}, outside [0, 1]"
+            )));
+        }
+        if time > header.transitions.saturating_add(1 << 32) {
+            return Err(bad(format!(
+                "a stored play's time {time} lies past the file's {} transitions",
+                header.transitions
+            )));
         }
         history.push(Play { key, action, time });
     }
@@ -204,6 +265,60 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
         visits,
         history,
     })
+}
+
+/// A resume state that fits its header: one entry per environment everywhere, beliefs that
+/// are distributions over the game's joint states, and counts that agree with each other.
+fn check_snapshot(
+    h: &Header,
+    s: &crate::learn::train::Snapshot,
+) -> std::result::Result<(), String> {
+    let e = s.states.len();
+    if e == 0 {
+        return Err("its resume state holds no environments".into());
+    }
+    if s.beliefs.len() != e
+        || s.env_rng.len() != e
+        || s.agent_rng.len() != e
+        || !(s.episode_steps.is_empty() || s.episode_steps.len() == e)
+    {
+        return Err("its resume state does not hold one entry per environment".into());
+    }
+    let robots = s.agent_rng[0].len();
+    if robots == 0 || s.agent_rng.iter().any(|a| a.len() != robots) {
+        return Err("its resume state holds unequal robot streams".into());
+    }
+    if s.states.iter().any(|&x| x >= h.joint_states) {
+        return Err("its resume state holds a joint state out of range".into());
+    }
+    if s.totals.t != h.transitions {
+        return Err(format!(
+            "its resume state is at {} transitions, its header at {}",
+            s.totals.t, h.transitions
+        ));
+    }
+    for (i, b) in s.beliefs.iter().enumerate() {
+        let bad = |what: &str| Err(format!("saved belief {i} {what}"));
+        if b.initial {
+            if !b.idx.is_empty() || !b.p.is_empty() {
+                return bad("is marked initial but holds entries");
+            }
+            continue;
+        }
+        if b.idx.is_empty() || b.idx.len() != b.p.len() {
+            return bad("is empty or has unequal index and value lists");
+        }
+        if b.idx.windows(2).any(|w| w[0] >= w[1])
+            || b.idx.last().is_some_and(|&x| x as usize >= h.joint_states)
+        {
+            return bad("has unsorted, repeated or out-of-range joint states");
+        }
+        let total: f64 = b.p.iter().map(|&p| p as f64).sum();
+        if b.p.iter().any(|p| !(p.is_finite() && *p > 0.0)) || (total - 1.0).abs() > 1e-3 {
+            return bad("is not a probability distribution");
+        }
+    }
+    Ok(())
 }
 
 pub fn read(path: &Path) -> Result<Saved> {

@@ -297,11 +297,14 @@ impl Config {
         }
         let cfg = typed(&value, &origin)?;
         if let Err((key, msg)) = cfg.check_values() {
-            return Err(if overridden.iter().any(|k| k == key) {
-                Error::invalid(format!("--set {key}"), msg)
-            } else {
-                Error::invalid(origin, format!("{key}: {msg}"))
-            });
+            // A rule over several keys (as "k <= m/(N+2)") names the last one overridden.
+            let keys: Vec<&str> = key.split(" with ").collect();
+            return Err(
+                match overridden.iter().rev().find(|k| keys.contains(&k.as_str())) {
+                    Some(k) => Error::invalid(format!("--set {k}"), msg),
+                    None => Error::invalid(origin, format!("{}: {msg}", keys[0])),
+                },
+            );
         }
         Ok(cfg)
     }
@@ -343,8 +346,18 @@ impl Config {
                 "trials, horizon and batch must be at least 1".into(),
             );
         }
-        if !l.theta0.is_finite() {
-            return bad("learn.theta0", format!("must be finite, got {}", l.theta0));
+        // theta and the step sizes live in f32: a value finite in f64 may not be in f32.
+        for (k, v) in [
+            ("learn.theta0", l.theta0),
+            ("learn.alpha0", l.alpha0),
+            ("learn.alpha_visits_scale", l.alpha_visits_scale),
+        ] {
+            if !(v as f32).is_finite() {
+                return bad(k, format!("must be finite as a 32-bit float, not {v}"));
+            }
+        }
+        if l.transitions == 0 {
+            return bad("learn.transitions", "must be at least 1".into());
         }
         if !(l.alpha_power > 0.5 && l.alpha_power <= 1.0) {
             return bad(
@@ -392,8 +405,11 @@ impl Config {
         if self.abap.history == 0 {
             return bad("abap.history", "must be at least 1".into());
         }
+        if self.abap.m == 0 {
+            return bad("abap.m", "must be at least 1".into());
+        }
         if let Err(msg) = crate::learn::bap::check_k(self.abap.k, self.abap.m, self.game.robots) {
-            return bad("abap.k", msg);
+            return bad("abap.k with abap.m with game.robots", msg);
         }
         Ok(())
     }
@@ -404,19 +420,25 @@ impl Config {
         l.alpha0 * (1.0 + t as f64 / l.alpha_scale).powf(-l.alpha_power)
     }
 
-    /// How the backend sets each update's step size, and the `alpha` that goes into `coeff`.
-    pub fn step_size(&self, t: u64) -> (crate::backend::StepSize, f64) {
+    /// The ABAP history's capacity in plays. `abap.history` counts transitions, so the history
+    /// spans the same stretch of learning whatever `learn.envs` is; it holds at least two
+    /// steps' plays, so that no step's search sees only part of the step before.
+    pub fn history_capacity(&self) -> usize {
+        self.abap.history.max(2 * self.learn.envs)
+    }
+
+    /// How the backend sets each update's step size after `t` transitions.
+    pub fn step_size(&self, t: u64) -> crate::backend::StepSize {
         let l = &self.learn;
         match l.alpha_by {
-            AlphaBy::Transitions => (crate::backend::StepSize::InCoeff, self.alpha(t)),
-            AlphaBy::Visits => (
-                crate::backend::StepSize::Visits {
-                    alpha0: l.alpha0 as f32,
-                    scale: l.alpha_visits_scale as f32,
-                    power: l.alpha_power as f32,
-                },
-                1.0,
-            ),
+            AlphaBy::Transitions => crate::backend::StepSize::Schedule {
+                alpha: self.alpha(t) as f32,
+            },
+            AlphaBy::Visits => crate::backend::StepSize::Visits {
+                alpha0: l.alpha0 as f32,
+                scale: l.alpha_visits_scale as f32,
+                power: l.alpha_power as f32,
+            },
         }
     }
     pub fn epsilon(&self, t: u64) -> f64 {

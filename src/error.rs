@@ -32,6 +32,12 @@ pub enum Error {
         path: PathBuf,
         cause: std::io::Error,
     },
+    /// Learning produced a non-finite Q-value: theta or a belief left the numbers. Not bad
+    /// input in itself, so it has its own exit status (3).
+    #[error(
+        "learning diverged after {transitions} transitions: {what} (lower learn.alpha0 or check the model)"
+    )]
+    Diverged { transitions: u64, what: String },
     /// A model or table that would not fit the memory limit, estimated before allocating.
     #[error(
         "{what} needs {need} bytes, more than the limit of {limit} bytes (set memory_limit_bytes to raise it)"

@@ -68,6 +68,15 @@ impl Initial {
     }
 }
 
+/// Per entry of theta, one step's `sum(w c)` and `sum(w)` (`Backend::learn`), and the
+/// entries touched, so that clearing costs what the step touched.
+#[derive(Default)]
+struct Batch {
+    sum: Vec<f32>,
+    weight: Vec<f32>,
+    touched: Vec<u32>,
+}
+
 pub struct CpuBackend {
     game: Arc<TeamGame>,
     init: Arc<Initial>,
@@ -78,8 +87,8 @@ pub struct CpuBackend {
     /// The beliefs before the last `filter`, which `learn` reads.
     prev: Vec<SparseBelief>,
     theta: Vec<f32>,
-    /// Soft aggregation's pending additions, kept so a step allocates nothing.
-    adds: Vec<(usize, f32)>,
+    /// The batched update's sums, kept so a step allocates nothing.
+    batch: Batch,
     /// `StepSize::Visits` counts, one per entry of theta; empty until the first such update.
     visits: Vec<f32>,
 }
@@ -117,7 +126,7 @@ impl CpuBackend {
             prev: beliefs.clone(),
             beliefs,
             theta,
-            adds: Vec::new(),
+            batch: Batch::default(),
             visits: Vec::new(),
         }
     }
@@ -404,9 +413,14 @@ impl Backend for CpuBackend {
         let na = self.game.joint_actions;
         let mut theta = std::mem::take(&mut self.theta);
         let mut visits = std::mem::take(&mut self.visits);
+        let mut batch = std::mem::take(&mut self.batch);
         let counted = matches!(step, StepSize::Visits { .. });
         if counted && visits.is_empty() {
             visits = vec![0.0; theta.len()];
+        }
+        if batch.sum.len() != theta.len() {
+            batch.sum = vec![0.0; theta.len()];
+            batch.weight = vec![0.0; theta.len()];
         }
         // The step size of entry k for this environment's update, its count first raised.
         // Entries reached only through the initial belief share their count bit for bit, and
@@ -421,44 +435,36 @@ impl Backend for CpuBackend {
                 }
                 last.1
             } else {
-                1.0
+                step.alpha(0.0)
             }
         };
-        match form {
-            UpdateForm::SemiGradient => {
-                for (e, b) in self.prev.iter().enumerate() {
-                    if coeff[e] == 0.0 {
-                        continue;
-                    }
-                    let a = actions[e] as usize;
-                    self.for_each_entry(b, |x, p| {
-                        let k = x * na + a;
-                        theta[k] += alpha(k, p) * coeff[e] * p
-                    });
-                }
+        let soft = form == UpdateForm::SoftAggregation;
+        for (e, b) in self.prev.iter().enumerate() {
+            if coeff[e] == 0.0 {
+                continue;
             }
-            UpdateForm::SoftAggregation => {
-                // Every environment reads theta as it was before this step.
-                let mut adds = std::mem::take(&mut self.adds);
-                adds.clear();
-                for (e, b) in self.prev.iter().enumerate() {
-                    if coeff[e] == 0.0 {
-                        continue;
-                    }
-                    let a = actions[e] as usize;
-                    self.for_each_entry(b, |x, p| {
-                        let k = x * na + a;
-                        adds.push((k, alpha(k, p) * coeff[e] * p * (target[e] - theta[k])))
-                    });
+            let a = actions[e] as usize;
+            self.for_each_entry(b, |x, p| {
+                let k = x * na + a;
+                let w = alpha(k, p) * p;
+                let c = if soft { target[e] - theta[k] } else { coeff[e] };
+                if batch.weight[k] == 0.0 {
+                    batch.touched.push(k as u32);
                 }
-                for &(k, v) in &adds {
-                    theta[k] += v;
-                }
-                self.adds = adds;
-            }
+                batch.sum[k] += w * c;
+                batch.weight[k] += w;
+            });
         }
+        for &k in &batch.touched {
+            let k = k as usize;
+            theta[k] += batch.sum[k] / batch.weight[k].max(1.0);
+            batch.sum[k] = 0.0;
+            batch.weight[k] = 0.0;
+        }
+        batch.touched.clear();
         self.theta = theta;
         self.visits = visits;
+        self.batch = batch;
     }
 
     fn visits(&mut self) -> Vec<f32> {

@@ -129,7 +129,7 @@ fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Val
     let coeff = vec![1e-3f32; e];
     let target = vec![0.0f32; e];
     // The default step size, which counts each entry's visits.
-    let step = Config::default().step_size(0).0;
+    let step = Config::default().step_size(0);
     let (mut filter, mut observe, mut key, mut learn, mut steps) = (0.0, 0.0, 0.0, 0.0, 0u64);
     // Warm up: beliefs leave the initial one, which is diffuse.
     for _ in 0..3 {
@@ -182,40 +182,68 @@ fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Val
     )
 }
 
-/// The full CAQL training step (ABAP over a history filled by a warm-up).
-fn train_step(device: &Device, game: &Arc<TeamGame>, e: usize, seconds: f64) -> Result<f64> {
+/// The full training step of `method` (CAQL's ABAP over a history filled by a warm-up):
+/// env-steps per second of the whole step, and of its nearest-play search alone.
+fn train_step(
+    device: &Device,
+    game: &Arc<TeamGame>,
+    e: usize,
+    seconds: f64,
+    method: Method,
+) -> Result<(f64, f64)> {
     let mut cfg = Config::default();
-    cfg.learn.method = Method::Caql;
+    cfg.learn.method = method;
     cfg.learn.envs = e;
     let mut envs = Envs::new(game.clone(), device.backend(game, e)?, 1, 0);
-    let mut history = History::new(cfg.abap.history, cfg.abap.metric);
+    let mut history = History::new(cfg.history_capacity(), cfg.abap.metric);
     let done = vec![false; e];
     let mut rewards = vec![0.0; e];
-    let warm = cfg.abap.history.div_ceil(e).clamp(2, 200) as u64;
+    // Enough steps to fill the history, within a tenth of the measured time.
+    let warm = cfg.history_capacity().div_ceil(e).clamp(2, 200) as u64;
+    let warm_until = Instant::now();
     let mut t = 0u64;
     let mut step = || {
         envs.step(
             &cfg,
-            Method::Caql,
+            method,
             &mut history,
             t,
             true,
             0.5,
             &done,
             &mut rewards,
-        );
+        )?;
         t += e as u64;
+        Ok::<(), caql::error::Error>(())
     };
-    for _ in 0..warm {
-        step();
+    for i in 0..warm {
+        step()?;
+        if i >= 2 && warm_until.elapsed().as_secs_f64() > seconds / 10.0 {
+            break;
+        }
     }
+    drop(step);
+    let abap_before = envs.abap_seconds;
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < seconds || steps < 2 {
-        step();
+        envs.step(
+            &cfg,
+            method,
+            &mut history,
+            t,
+            true,
+            0.5,
+            &done,
+            &mut rewards,
+        )?;
+        t += e as u64;
         steps += 1;
     }
-    Ok((steps * e as u64) as f64 / start.elapsed().as_secs_f64())
+    let n = (steps * e as u64) as f64;
+    let abap = envs.abap_seconds - abap_before;
+    let abap_rate = if abap > 0.0 { n / abap } else { 0.0 };
+    Ok((n / start.elapsed().as_secs_f64(), abap_rate))
 }
 
 /// Each kernel alone on the device: env-steps per second of one dispatch over E environments.
@@ -294,6 +322,8 @@ fn kernel_rates(g: &Gpu, game: &TeamGame, e: usize) -> Value {
                 c(&beliefs),
                 c(&theta),
                 c(&theta),
+                c(&theta),
+                c(&theta),
             ],
         ),
     ];
@@ -366,7 +396,8 @@ pub fn bench(cli: &Cli, a: &BenchArgs) -> Result<()> {
                     Device::Cpu => nnz * 8.0 * 2.0 + nnz * (8.0 + na as f64 * 4.0),
                 };
                 let achieved = belief_q * bytes_per_env;
-                let train = train_step(dev, &game, e, a.seconds)?;
+                let (train, abap) = train_step(dev, &game, e, a.seconds, Method::Caql)?;
+                let (no_coord, _) = train_step(dev, &game, e, a.seconds, Method::NoCoord)?;
                 let kernels = match dev {
                     Device::Gpu(g) => kernel_rates(g, &game, e),
                     Device::Cpu => Value::Null,
@@ -374,6 +405,8 @@ pub fn bench(cli: &Cli, a: &BenchArgs) -> Result<()> {
                 let row = json!({
                     "backend": dev.describe(), "scenario": s, "envs": e,
                     "train_step_env_steps_per_s": train,
+                    "abap_search_env_steps_per_s": abap,
+                    "no_coord_train_step_env_steps_per_s": no_coord,
                     "belief_q_env_steps_per_s": belief_q,
                     "phases_env_steps_per_s": phase,
                     "kernels_env_steps_per_s": kernels,
@@ -386,11 +419,13 @@ pub fn bench(cli: &Cli, a: &BenchArgs) -> Result<()> {
                 if !cli.quiet && !cli.json {
                     pb.suspend(|| {
                         println!(
-                            "{:<28} {:<9} E={:<6} train {:>10.0}/s  belief+Q {:>10.0}/s  {:>9.0} B/step  {:>5.1}% of {:.1} GB/s",
+                            "{:<28} {:<9} E={:<6} train {:>9.0}/s  no-coord {:>9.0}/s  abap {:>9.0}/s  belief+Q {:>9.0}/s  {:>9.0} B/step  {:>5.1}% of {:.1} GB/s",
                             dev.describe().chars().take(28).collect::<String>(),
                             s,
                             e,
                             train,
+                            no_coord,
+                            abap,
                             belief_q,
                             bytes_per_env * e as f64,
                             100.0 * achieved / roofline,

@@ -2,6 +2,7 @@
 //! person's input come back as `caql::error::Error` and leave with exit status 2.
 
 mod bench;
+mod interrupt;
 mod plot;
 mod reproduce;
 mod show;
@@ -93,6 +94,9 @@ enum Cmd {
         /// Run folder (default: runs/<scenario>-<method>-s<seed>).
         #[arg(short, long)]
         out: Option<PathBuf>,
+        /// Replace a finished or interrupted run in the run folder.
+        #[arg(long)]
+        force: bool,
     },
     /// Evaluate a run folder with the paper's protocol.
     /// Evaluate a run folder (its params.bin) or any checkpoint file with the paper's protocol.
@@ -186,10 +190,12 @@ pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
             .build_global();
     }
     dispatch(&cli).map_err(|e| {
-        let code = if e.downcast_ref::<Error>().is_some() || e.downcast_ref::<Usage>().is_some() {
+        let code = if let Some(Error::Diverged { .. }) = e.downcast_ref::<Error>() {
+            3
+        } else if e.downcast_ref::<Error>().is_some() || e.downcast_ref::<Usage>().is_some() {
             2
         } else if e.downcast_ref::<Interrupted>().is_some() {
-            130
+            interrupt::exit_status()
         } else {
             1
         };
@@ -237,6 +243,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
             resume,
             set,
             out,
+            force,
         } => {
             let config = match (config, resume) {
                 (Some(c), None) => c.clone(),
@@ -247,7 +254,11 @@ fn dispatch(cli: &Cli) -> Result<()> {
                         )
                         .into());
                     }
+                    resumable_overrides(set)?;
                     let cfg = Config::load(Some(&r.join("config.toml")), set)?;
+                    if !set.is_empty() {
+                        checkpoint::write_atomic(&r.join("config.toml"), cfg.to_toml().as_bytes())?;
+                    }
                     train_run(cli, &cfg, r, false, true)?;
                     return Ok(());
                 }
@@ -258,7 +269,13 @@ fn dispatch(cli: &Cli) -> Result<()> {
                     return Err(Usage("give a config, or --resume <run>".into()).into());
                 }
             };
-            let cfg = Config::load(Some(&config), set)?;
+            let mut cfg = Config::load(Some(&config), set)?;
+            // A map given by path is stored resolved, so the run folder works from anywhere.
+            let map = Path::new(&cfg.game.scenario);
+            if scenario::find(&cfg.game.scenario).is_none() && map.is_file() {
+                let full = map.canonicalize().map_err(|e| Error::io(map, e))?;
+                cfg.game.scenario = full.display().to_string();
+            }
             let dir = out.clone().unwrap_or_else(|| {
                 PathBuf::from(format!(
                     "runs/{}-{}-s{}",
@@ -267,6 +284,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
                     cfg.learn.seed
                 ))
             });
+            claim_run_folder(&dir, *force)?;
             train_run(cli, &cfg, &dir, false, false)?;
             Ok(())
         }
@@ -563,15 +581,66 @@ pub(crate) fn git_revision() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-/// Trains and writes the run folder: config.toml, run.json, curve.csv, curve.jsonl, params.bin.
-/// Set by Ctrl-C (SIGINT or SIGTERM): training checkpoints and stops between steps.
-static INTERRUPTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// What a run folder holds besides its config.
+const RUN_FILES: [&str; 5] = [
+    "params.bin",
+    "run.json",
+    "curve.csv",
+    "curve.jsonl",
+    "checkpoint.bin",
+];
 
-fn watch_interrupts() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
-    });
+/// A new run may go into `dir` when it holds no run; with `force`, the old run's files are
+/// removed first, so the folder never pairs a new config with old results.
+fn claim_run_folder(dir: &Path, force: bool) -> Result<()> {
+    let held: Vec<&str> = RUN_FILES
+        .iter()
+        .copied()
+        .filter(|f| dir.join(f).exists())
+        .collect();
+    if held.is_empty() {
+        return Ok(());
+    }
+    if !force {
+        let hint = if held.contains(&"checkpoint.bin") {
+            format!(
+                "go on with --resume {}, or pass --force to replace it",
+                dir.display()
+            )
+        } else {
+            "pass --force to replace it".into()
+        };
+        bail!(Usage(format!(
+            "{}: holds a run ({}); {hint}",
+            dir.display(),
+            held.join(", ")
+        )));
+    }
+    for f in held.iter().chain(&["config.toml"]) {
+        let p = dir.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// The overrides a resumed run can honour: those that change nothing its checkpoint holds.
+fn resumable_overrides(set: &[String]) -> Result<()> {
+    for o in set {
+        let key = o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim();
+        let ok = matches!(
+            key,
+            "learn.transitions" | "learn.checkpoint_every" | "memory_limit_bytes"
+        ) || key.starts_with("eval.");
+        if !ok {
+            bail!(Usage(format!(
+                "--set {key}: a resumed run keeps the settings its checkpoint was made with; only \
+                 learn.transitions, learn.checkpoint_every, eval.* and memory_limit_bytes can change"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Training stopped by Ctrl-C after a checkpoint (exit status 130).
@@ -590,6 +659,9 @@ pub(crate) fn train_run(
     silent: bool,
     resume: bool,
 ) -> Result<train::Trained> {
+    // Before the model and the initial theta are built, so that a signal in the first seconds
+    // still ends in a checkpoint.
+    interrupt::watch();
     let game = game_of(cfg)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let started = std::time::Instant::now();
@@ -621,7 +693,11 @@ pub(crate) fn train_run(
             .into());
         }
         train::Trainer::resume(cfg, &game, device, &theta, visits.as_deref(), history, snap)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", ck_path.display()))?
+            .map_err(|e| match e {
+                // Keep the type (exit status 2) and name the file once.
+                Error::Invalid { msg, .. } => Error::invalid(ck_path.display().to_string(), msg),
+                other => other,
+            })?
     } else {
         let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
         w("config.toml", cfg.to_toml().as_bytes())?;
@@ -632,17 +708,25 @@ pub(crate) fn train_run(
         cfg.learn.transitions,
         &format!("train {}", cfg.learn.method.name()),
     );
-    watch_interrupts();
     let total = cfg.learn.transitions;
     let every = cfg.learn.checkpoint_every;
-    let stop = || INTERRUPTED.load(std::sync::atomic::Ordering::SeqCst);
+    let stop = interrupt::requested;
     while trainer.t() < total {
         let next = if every == 0 {
             total
         } else {
             (trainer.t() / every + 1) * every
         };
-        trainer.run(next, &mut |d, _| pb.set_position(d), &stop);
+        if let Err(e) = trainer.run(next, &mut |d, _| pb.set_position(d), &stop) {
+            // The last periodic checkpoint, if any, stays: it holds finite values.
+            pb.finish_and_clear();
+            let kept = if ck_path.exists() {
+                format!("; the last checkpoint ({}) is kept", ck_path.display())
+            } else {
+                String::new()
+            };
+            return Err(anyhow::anyhow!(e).context(format!("{}{kept}", dir.display())));
+        }
         if stop() || trainer.t() < total {
             let (theta, visits, snap) = trainer.snapshot();
             let header = header_of(cfg, &game, &trainer.history, trainer.t(), Some(snap));

@@ -241,6 +241,7 @@ impl GpuBackend {
         let initial = init(device, "initial", bytemuck::cast_slice(&tables.initial));
         let theta = storage(device, "theta", j * na * 4);
         let theta_add = storage(device, "theta_add", j * na * 4);
+        let theta_weight = storage(device, "theta_weight", j * na * 4);
         let visits = storage(device, "visits", j * na * 4);
         let theta_read = staging(device, "theta_read", j * na * 4);
         let kernels = Kernels {
@@ -311,6 +312,7 @@ impl GpuBackend {
                         &theta,
                         &theta_add,
                         &visits,
+                        &theta_weight,
                     ],
                 )
             });
@@ -408,20 +410,19 @@ impl GpuBackend {
 
     /// Records the deferred update and resets at the head of `pass`.
     fn encode_pending(&mut self, pass: &mut wgpu::ComputePass) {
-        if let Some(form) = self.pending_learn.take() {
+        if self.pending_learn.take().is_some() {
             pass.set_pipeline(&self.kernels.update.pipelines[0]);
             for c in &self.chunks {
                 pass.set_bind_group(0, &c.update[1 - self.cur], &[]);
                 let [x, y, z] = (THETA_UPDATE.grid)(&c.params);
                 pass.dispatch_workgroups(x, y, z);
             }
-            if form == UpdateForm::SoftAggregation {
-                pass.set_pipeline(&self.kernels.update.pipelines[1]);
-                let c = &self.chunks[0];
-                pass.set_bind_group(0, &c.update[1 - self.cur], &[]);
-                let [x, y, z] = (THETA_UPDATE.grid)(&c.params);
-                pass.dispatch_workgroups(x, y, z);
-            }
+            // Every chunk gathers into the one pair of sums, so the cap sees all E.
+            pass.set_pipeline(&self.kernels.update.pipelines[1]);
+            let c = &self.chunks[0];
+            pass.set_bind_group(0, &c.update[1 - self.cur], &[]);
+            let [x, y, z] = (THETA_UPDATE.grid)(&c.params);
+            pass.dispatch_workgroups(x, y, z);
         }
         if self.any_reset {
             pass.set_pipeline(&self.kernels.reset.pipelines[0]);
@@ -708,7 +709,7 @@ impl Backend for GpuBackend {
                 c.params.alpha_scale,
                 c.params.alpha_power,
             ) = match step {
-                StepSize::InCoeff => (0, 0.0, 1.0, 0.0),
+                StepSize::Schedule { alpha } => (0, alpha, 1.0, 0.0),
                 StepSize::Visits {
                     alpha0,
                     scale,

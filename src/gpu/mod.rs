@@ -100,7 +100,7 @@ pub const THETA_UPDATE: KernelSpec = KernelSpec {
     source: include_str!("../../shaders/theta_update.wgsl"),
     dynamics: false,
     entry_points: &["accumulate", "apply"],
-    bindings: &[U, R, R, R, R, W, W, W],
+    bindings: &[U, R, R, R, R, W, W, W, W],
     grid: per_state,
 };
 

@@ -56,7 +56,7 @@ pub struct Params {
     pub delta: f32,
     /// 0 semi-gradient, 1 soft aggregation.
     pub form: u32,
-    /// 0: `coeff` holds the step size; 1: each entry's own, from its visit count.
+    /// 0: one step size, `alpha0`; 1: each entry's own, from its visit count.
     pub step: u32,
     /// `alpha0 (1 + n / alpha_scale)^(-alpha_power)` when `step` is 1.
     pub alpha0: f32,

@@ -10,9 +10,10 @@ pub fn accumulate(
     coeff: &[f32],
     target: &[f32],
     belief: &[f32],
-    theta: &mut [f32],
+    theta: &[f32],
     theta_add: &mut [f32],
     visits: &mut [f32],
+    theta_weight: &mut [f32],
 ) {
     let (j, na) = (p.j(), p.u());
     for e in 0..p.e() {
@@ -24,23 +25,33 @@ pub fn accumulate(
                 continue;
             }
             let k = y * na + actions[e] as usize;
-            let mut alpha = 1.0f32;
+            let mut alpha = p.alpha0;
             if p.step == 1 {
                 visits[k] += b;
                 alpha = p.alpha0 * (1.0 + visits[k] / p.alpha_scale).powf(-p.alpha_power);
             }
-            if p.form == 0 {
-                theta[k] += alpha * coeff[e] * b;
+            let w = alpha * b;
+            let term = if p.form == 1 {
+                target[e] - theta[k]
             } else {
-                theta_add[k] += alpha * coeff[e] * b * (target[e] - theta[k]);
-            }
+                coeff[e]
+            };
+            theta_add[k] += w * term;
+            theta_weight[k] += w;
         }
     }
 }
 
-pub fn apply(theta: &mut [f32], theta_add: &mut [f32]) {
-    for (t, a) in theta.iter_mut().zip(theta_add.iter_mut()) {
-        *t += *a;
+pub fn apply(theta: &mut [f32], theta_add: &mut [f32], theta_weight: &mut [f32]) {
+    for ((t, a), w) in theta
+        .iter_mut()
+        .zip(theta_add.iter_mut())
+        .zip(theta_weight.iter_mut())
+    {
+        if *w != 0.0 {
+            *t += *a / w.max(1.0);
+        }
         *a = 0.0;
+        *w = 0.0;
     }
 }

@@ -9,7 +9,26 @@ use crate::history::{BeliefKey, History, Play, Scratch};
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
+use std::collections::HashMap;
 use std::sync::Arc;
+
+/// A belief key's exact bits, so that equal keys meet in a hash map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+struct KeyBits {
+    len: u8,
+    idx: [u32; crate::history::KEY_LEN],
+    p: [u32; crate::history::KEY_LEN],
+}
+
+impl KeyBits {
+    fn of(k: &BeliefKey) -> KeyBits {
+        KeyBits {
+            len: k.len,
+            idx: k.idx,
+            p: k.p.map(f32::to_bits),
+        }
+    }
+}
 
 /// One step's totals over the environments.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -35,6 +54,11 @@ pub struct Envs {
     mask: Vec<u32>,
     /// Per-step work space, kept so that a step allocates little.
     near: Vec<Vec<(u32, u64)>>,
+    /// The nearest-play search's distinct queries: key -> query, each environment's query,
+    /// and each query's answer.
+    first_of: HashMap<KeyBits, u32>,
+    query_of: Vec<u32>,
+    answers: Vec<Vec<(u32, u64)>>,
     in_d: Vec<bool>,
     skip: Vec<bool>,
     coeff: Vec<f32>,
@@ -46,6 +70,8 @@ pub struct Envs {
     pub last_goal: Vec<bool>,
     /// Steps since each environment's last reset (for `learn.episode_limit`).
     pub episode_steps: Vec<u64>,
+    /// Seconds spent in the nearest-play search so far (for `caql bench`).
+    pub abap_seconds: f64,
 }
 
 impl Envs {
@@ -69,6 +95,9 @@ impl Envs {
             q_next: vec![0.0; e * game.joint_actions],
             mask: vec![0; e * crate::backend::mask_words(game.joint_actions)],
             near: vec![Vec::new(); e],
+            first_of: HashMap::new(),
+            query_of: Vec::new(),
+            answers: Vec::new(),
             in_d: vec![false; game.joint_actions],
             skip: vec![false; e],
             coeff: vec![0.0; e],
@@ -78,6 +107,7 @@ impl Envs {
             obs: vec![0; e * n],
             last_goal: vec![false; e],
             episode_steps: vec![0; e],
+            abap_seconds: 0.0,
             game,
             backend,
         }
@@ -88,6 +118,46 @@ impl Envs {
     }
     pub fn is_empty(&self) -> bool {
         self.states.is_empty()
+    }
+
+    /// Each running environment's m nearest plays, as (joint action, time). Equal keys get
+    /// equal answers, so each distinct key is searched once (every environment just reset
+    /// asks with the initial belief's key), and the distinct searches run on every core.
+    fn nearest_plays(&mut self, history: &History, m: usize, done: &[bool]) {
+        let (first, of) = (&mut self.first_of, &mut self.query_of);
+        first.clear();
+        of.clear();
+        let mut queries: Vec<usize> = Vec::new();
+        for (e, k) in self.keys.iter().enumerate() {
+            if done[e] {
+                of.push(u32::MAX);
+                continue;
+            }
+            let n = queries.len() as u32;
+            let q = *first.entry(KeyBits::of(k)).or_insert(n);
+            if q == n {
+                queries.push(e);
+            }
+            of.push(q);
+        }
+        let keys = &self.keys;
+        self.answers.resize_with(queries.len(), Vec::new);
+        self.answers[..queries.len()]
+            .par_iter_mut()
+            .zip(queries.par_iter())
+            .for_each_init(Scratch::default, |w, (out, &e)| {
+                out.clear();
+                out.extend(history.nearest_in(&keys[e], m, w).into_iter().map(|n| {
+                    let p = history.play(n.slot);
+                    (p.action, p.time)
+                }));
+            });
+        for (e, &q) in of.iter().enumerate() {
+            self.near[e].clear();
+            if q != u32::MAX {
+                self.near[e].extend_from_slice(&self.answers[q as usize]);
+            }
+        }
     }
 
     /// Puts environments back at the start configuration and the initial belief.
@@ -112,7 +182,7 @@ impl Envs {
         delta: f64,
         done: &[bool],
         rewards: &mut [f64],
-    ) -> StepTotals {
+    ) -> crate::error::Result<StepTotals> {
         let na = self.game.joint_actions;
         let e_count = self.len();
         let use_history = method == Method::Caql;
@@ -122,24 +192,14 @@ impl Envs {
             &mut self.mask,
             use_history.then_some(&mut self.keys[..]),
         );
+        // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
+        // rules draw from it or the update spreads it.
+        finite(&self.q, na, done, t, "Q-value")?;
         let words = crate::backend::mask_words(na);
         if use_history {
-            let m = cfg.abap.m;
-            let h = &*history;
-            self.near
-                .par_iter_mut()
-                .zip(self.keys.par_iter())
-                .zip(done.par_iter())
-                .for_each_init(Scratch::default, |w, ((out, k), &finished)| {
-                    out.clear();
-                    if finished {
-                        return;
-                    }
-                    out.extend(h.nearest_in(k, m, w).into_iter().map(|n| {
-                        let p = h.play(n.slot);
-                        (p.action, p.time)
-                    }));
-                });
+            let clock = std::time::Instant::now();
+            self.nearest_plays(history, cfg.abap.m, done);
+            self.abap_seconds += clock.elapsed().as_secs_f64();
         }
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
         let mut totals = StepTotals::default();
@@ -206,8 +266,8 @@ impl Envs {
             )
             .fallbacks as u64;
         if learn {
-            let (step, alpha) = cfg.step_size(t);
-            let alpha = alpha as f32;
+            finite(&self.q_next, na, done, t, "Q-value of the next belief")?;
+            let step = cfg.step_size(t);
             let gamma = self.game.gamma as f32;
             let (coeff, target) = (&mut self.coeff, &mut self.target);
             coeff.fill(0.0);
@@ -226,10 +286,8 @@ impl Envs {
                 };
                 target[e] = rewards[e] as f32 + gamma * boot;
                 coeff[e] = match cfg.learn.form {
-                    Form::SemiGradient => {
-                        alpha * (target[e] - self.q[e * na + self.actions[e] as usize])
-                    }
-                    Form::SoftAggregation => alpha,
+                    Form::SemiGradient => target[e] - self.q[e * na + self.actions[e] as usize],
+                    Form::SoftAggregation => 1.0,
                 };
             }
             let form = match cfg.learn.form {
@@ -264,6 +322,27 @@ impl Envs {
         if !ends.is_empty() {
             self.reset(&ends);
         }
-        totals
+        Ok(totals)
+    }
+}
+
+/// Fails on the first non-finite value among the running environments' rows of `q`.
+fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::error::Result<()> {
+    let bad = q
+        .chunks_exact(na)
+        .zip(done)
+        .enumerate()
+        .filter(|(_, (_, d))| !**d)
+        .find_map(|(e, (row, _))| {
+            row.iter()
+                .position(|v| !v.is_finite())
+                .map(|u| (e, u, row[u]))
+        });
+    match bad {
+        None => Ok(()),
+        Some((e, u, v)) => Err(crate::error::Error::Diverged {
+            transitions: t,
+            what: format!("{what} of joint action {u} in environment {e} is {v}"),
+        }),
     }
 }

@@ -98,7 +98,7 @@ impl<'a> Trainer<'a> {
         }
         Ok(Trainer {
             envs: Envs::new(game.clone(), backend, cfg.learn.seed, 0),
-            history: History::new(cfg.abap.history, cfg.abap.metric),
+            history: History::new(cfg.history_capacity(), cfg.abap.metric),
             totals: Totals {
                 t: 0,
                 reward: 0.0,
@@ -181,7 +181,13 @@ impl<'a> Trainer<'a> {
     }
 
     /// Steps until `until` transitions or until `stop()` says so (checked between steps).
-    pub fn run(&mut self, until: u64, progress: &mut dyn FnMut(u64, u64), stop: &dyn Fn() -> bool) {
+    /// Fails, between steps, when learning diverges (`Error::Diverged`).
+    pub fn run(
+        &mut self,
+        until: u64,
+        progress: &mut dyn FnMut(u64, u64),
+        stop: &dyn Fn() -> bool,
+    ) -> Result<()> {
         let cfg = self.cfg;
         let e = cfg.learn.envs as u64;
         let total = cfg.learn.transitions;
@@ -199,7 +205,7 @@ impl<'a> Trainer<'a> {
                 delta,
                 &self.done,
                 &mut self.rewards,
-            );
+            )?;
             tt.t += e;
             tt.reward += s.reward;
             tt.goals += s.goals;
@@ -230,6 +236,7 @@ impl<'a> Trainer<'a> {
             }
             progress(tt.t.min(total), total);
         }
+        Ok(())
     }
 
     /// theta, the visit counts (when the step size counts visits) and the saved state, between
@@ -276,13 +283,13 @@ pub fn train(
     if cfg.learn.method == Method::Qmdp {
         return Ok(Trained {
             theta: qmdp(game),
-            history: History::new(cfg.abap.history, cfg.abap.metric),
+            history: History::new(cfg.history_capacity(), cfg.abap.metric),
             curve: Vec::new(),
             transitions: 0,
         });
     }
     let mut tr = Trainer::new(cfg, game, device)?;
-    tr.run(cfg.learn.transitions, progress, &|| false);
+    tr.run(cfg.learn.transitions, progress, &|| false)?;
     Ok(tr.finish())
 }
 
@@ -356,7 +363,7 @@ pub fn evaluate(
                 delta,
                 &done,
                 &mut rewards,
-            );
+            )?;
             clock += 1;
             coord += s.coordinated;
             collisions += s.collisions;

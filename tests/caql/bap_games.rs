@@ -1,0 +1,178 @@
+use super::*;
+
+/// Payoff tables of two-agent, three-action matrix games; D is the set of optimal joint actions.
+fn optimal_set(payoff: [[f64; 3]; 3]) -> Vec<bool> {
+    let max = payoff
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    (0..9).map(|u| payoff[u % 3][u / 3] == max).collect()
+}
+
+const PENALTY: [[f64; 3]; 3] = [[10.0, 0.0, -10.0], [0.0, 2.0, 0.0], [-10.0, 0.0, 10.0]];
+const CLIMBING: [[f64; 3]; 3] = [[11.0, -30.0, 0.0], [-30.0, 7.0, 6.0], [0.0, 0.0, 5.0]];
+/// Both (a, a) and (a, b) are optimal: not strict equilibria of the virtual game.
+const WEAK: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+
+/// Plays `steps` rounds; returns the joint actions played.
+fn play(in_d: &[bool], seed: u64, biased: bool, uninformed: Uninformed, steps: usize) -> Vec<u32> {
+    let space = JointSpace { agents: 2, own: 3 };
+    let (m, k) = (12, 3);
+    let mut rngs = [Stream::new(seed, 1), Stream::new(seed, 2)];
+    let mut hist: Vec<(u32, u64)> = Vec::new();
+    let mut out = Vec::new();
+    for t in 0..steps as u64 {
+        let recent: Vec<(u32, u64)> = hist.iter().rev().take(m).copied().collect();
+        let mut u = 0;
+        for (i, rng) in rngs.iter_mut().enumerate() {
+            let d = Decision {
+                space,
+                agent: i,
+                plays: &recent,
+                m,
+                k,
+                in_d,
+                uninformed,
+            };
+            let a = if biased {
+                bap::bap(&d, rng)
+            } else {
+                bap::adaptive_play(&d, rng)
+            };
+            u = space.with_part(u, i, a);
+        }
+        hist.push((u, t));
+        out.push(u);
+    }
+    out
+}
+
+fn locks(played: &[u32], in_d: &[bool], after: usize) -> bool {
+    let tail = &played[after..];
+    in_d[tail[0] as usize] && tail.iter().all(|&u| u == tail[0])
+}
+
+#[test]
+fn bap_locks_onto_one_optimal_joint_action_in_every_seed() {
+    for (name, game) in [("penalty", PENALTY), ("climbing", CLIMBING), ("weak", WEAK)] {
+        let d = optimal_set(game);
+        for uninformed in [Uninformed::Any, Uninformed::OwnPartOfD] {
+            for seed in 0..100 {
+                let p = play(&d, seed, true, uninformed, 600);
+                assert!(
+                    locks(&p, &d, 300),
+                    "{name} {uninformed:?} seed {seed}: BAP did not lock on ({:?})",
+                    &p[300..320]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn adaptive_play_without_the_bias_does_not_always_lock() {
+    let d = optimal_set(WEAK);
+    let failures = (0..100)
+        .filter(|&seed| !locks(&play(&d, seed, false, Uninformed::Any, 600), &d, 300))
+        .count();
+    assert!(
+        failures > 0,
+        "AP locked on in all 100 seeds of a game with weak optima"
+    );
+}
+
+/// Samples that no member of D completes leave every action at payoff 0: `any` then draws
+/// from all own actions, `own-part-of-d` only from the parts that members of D use.
+#[test]
+fn uninformed_samples_fall_back_as_configured() {
+    let space = JointSpace { agents: 2, own: 3 };
+    let mut in_d = vec![false; 9];
+    in_d[space.with_part(space.with_part(0, 0, 2), 1, 1) as usize] = true; // (2, 1)
+    let plays: Vec<(u32, u64)> = (0..12).map(|t| (0u32, t)).collect(); // others always 0
+    let mut seen = [[0usize; 3]; 2];
+    for (n, uninformed) in [Uninformed::Any, Uninformed::OwnPartOfD]
+        .into_iter()
+        .enumerate()
+    {
+        let mut rng = Stream::new(9, n as u64);
+        for _ in 0..300 {
+            let d = Decision {
+                space,
+                agent: 0,
+                plays: &plays,
+                m: 12,
+                k: 3,
+                in_d: &in_d,
+                uninformed,
+            };
+            seen[n][bap::bap(&d, &mut rng)] += 1;
+        }
+    }
+    assert!(seen[0].iter().all(|&c| c > 50), "any: {:?}", seen[0]);
+    assert_eq!(seen[1], [0, 0, 300], "own-part-of-d");
+}
+
+#[test]
+fn k_above_m_over_n_plus_2_is_refused() {
+    assert!(bap::check_k(3, 12, 2).is_ok());
+    assert!(bap::check_k(4, 12, 2).unwrap_err().contains("m/(N+2)"));
+    let e = Config::from_text(None, "x", &["abap.k=5".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("abap.k"), "{e}");
+}
+
+/// ABAP on a small continuous-state team game: beliefs drift, D has two optimal joint actions.
+#[test]
+fn abap_coordinates_on_a_continuous_state_game() {
+    for uninformed in [Uninformed::Any, Uninformed::OwnPartOfD] {
+        let space = JointSpace { agents: 2, own: 2 };
+        let in_d = [true, false, false, true]; // (0,0) and (1,1)
+        let mut h = History::new(5000, Metric::L2);
+        let mut rngs = [Stream::new(3, 1), Stream::new(3, 2)];
+        let mut env = Stream::new(3, 0);
+        let mut coordinated = 0;
+        for t in 0..3000u64 {
+            let b = env.uniform() as f32;
+            let key = BeliefKey::from_pairs([(0, b), (1, 1.0 - b)]);
+            let near: Vec<(u32, u64)> = h
+                .nearest(&key, 12)
+                .into_iter()
+                .map(|n| (h.play(n.slot).action, h.play(n.slot).time))
+                .collect();
+            let mut u = 0;
+            for (i, rng) in rngs.iter_mut().enumerate() {
+                u = space.with_part(
+                    u,
+                    i,
+                    bap::bap(
+                        &Decision {
+                            space,
+                            agent: i,
+                            plays: &near,
+                            m: 12,
+                            k: 3,
+                            in_d: &in_d,
+                            uninformed,
+                        },
+                        rng,
+                    ),
+                );
+            }
+            if t >= 2000 {
+                coordinated += in_d[u as usize] as usize;
+            }
+            h.push(Play {
+                key,
+                action: u,
+                time: t,
+            });
+        }
+        // Independent uniform picks from D would coordinate on about half of the steps.
+        assert!(
+            coordinated >= 970,
+            "ABAP ({uninformed:?}) coordinated on only {coordinated} of the last 1000 steps"
+        );
+    }
+}

@@ -1,0 +1,66 @@
+use super::*;
+
+fn random_key(rng: &mut Stream, states: u32) -> BeliefKey {
+    let len = 1 + rng.below(caql::history::KEY_LEN);
+    let mut pairs: Vec<(u32, f32)> = Vec::new();
+    while pairs.len() < len {
+        let x = rng.below(states as usize) as u32;
+        if !pairs.iter().any(|p| p.0 == x) {
+            // Coarse values so that equal distances (ties) really occur.
+            pairs.push((x, (1 + rng.below(8)) as f32 / 8.0));
+        }
+    }
+    BeliefKey::from_pairs(pairs)
+}
+
+#[test]
+fn index_answers_equal_a_full_scan() {
+    for metric in [Metric::L2, Metric::L1] {
+        let mut rng = Stream::new(5, 0);
+        let mut h = History::new(700, metric);
+        for t in 0..2000u64 {
+            h.push(Play {
+                key: random_key(&mut rng, 30),
+                action: rng.below(16) as u32,
+                time: t / 3,
+            });
+            if t % 97 == 0 || t > 1900 {
+                let q = random_key(&mut rng, 30);
+                for m in [1, 12, 40] {
+                    assert_eq!(
+                        h.nearest(&q, m),
+                        h.nearest_scan(&q, m),
+                        "metric {metric:?} t {t} m {m}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_million_plays_stay_fast_and_exact() {
+    let mut rng = Stream::new(9, 0);
+    let mut h = History::new(1_000_000, Metric::L2);
+    for t in 0..1_000_000u64 {
+        let mut pairs = vec![(rng.below(5000) as u32, 0.5 + rng.uniform() as f32 * 0.4)];
+        let other = (pairs[0].0 + 1 + rng.below(3) as u32, 0.05f32);
+        pairs.push(other);
+        h.push(Play {
+            key: BeliefKey::from_pairs(pairs),
+            action: 0,
+            time: t,
+        });
+    }
+    let started = std::time::Instant::now();
+    let queries: Vec<BeliefKey> = (0..2000)
+        .map(|_| {
+            BeliefKey::from_pairs([(rng.below(5000) as u32, 0.5 + rng.uniform() as f32 * 0.4)])
+        })
+        .collect();
+    let answers: Vec<_> = queries.iter().map(|q| h.nearest(q, 12)).collect();
+    eprintln!("2000 queries over 10^6 plays: {:?}", started.elapsed());
+    for (q, a) in queries.iter().zip(&answers).take(20) {
+        assert_eq!(*a, h.nearest_scan(q, 12));
+    }
+}

@@ -1,0 +1,326 @@
+use super::*;
+use caql::config::Method;
+use caql::learn::train;
+
+fn cfg(method: Method) -> Config {
+    let mut c = Config::default();
+    c.learn.method = method;
+    c.learn.transitions = 2000;
+    c.learn.envs = 4;
+    c.learn.log_every = 500;
+    c.abap.history = 500;
+    c.eval.trials = 20;
+    c.eval.horizon = 30;
+    c
+}
+
+#[test]
+fn same_seed_same_result_whatever_the_threads() {
+    let g = game(2, CAMERA);
+    let c = cfg(Method::Caql);
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap());
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+        .install(|| train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap());
+    assert!(
+        one.theta
+            .iter()
+            .zip(&two.theta)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+    assert_eq!(
+        one.curve
+            .iter()
+            .map(|r| (r.total_reward, r.successes))
+            .collect::<Vec<_>>(),
+        two.curve
+            .iter()
+            .map(|r| (r.total_reward, r.successes))
+            .collect::<Vec<_>>()
+    );
+    let mut c3 = c.clone();
+    c3.learn.seed = 2;
+    let other = train::train(&c3, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    assert!(
+        other.theta != one.theta,
+        "another seed must give another run"
+    );
+}
+
+#[test]
+fn every_method_trains_and_evaluates() {
+    let g = game(2, CAMERA);
+    for m in Method::ALL {
+        let c = cfg(m);
+        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        assert!(t.theta.iter().all(|v| v.is_finite()));
+        let s = train::evaluate(
+            &c,
+            &g,
+            m,
+            &t.theta,
+            &t.history,
+            t.transitions,
+            &Device::Cpu,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(s.trials, 20);
+        assert!(s.mean_return.is_finite() && (0.0..=1.0).contains(&s.success));
+    }
+}
+
+#[test]
+fn the_episode_limit_restarts_learning_without_counting_a_goal() {
+    let g = game(2, CAMERA);
+    let mut c = cfg(Method::Caql);
+    c.learn.init = caql::config::Init::Constant;
+    c.learn.theta0 = 0.0;
+    let last = |c: &Config| {
+        let t = train::train(c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        *t.curve.last().unwrap()
+    };
+    c.learn.episode_limit = 0;
+    let free = last(&c);
+    assert_eq!(
+        free.episodes, free.successes,
+        "with no limit only a goal ends an episode"
+    );
+    c.learn.episode_limit = 1;
+    let every = last(&c);
+    assert_eq!(
+        every.episodes, every.transitions,
+        "a limit of 1 ends every episode"
+    );
+    assert!(
+        every.successes < every.episodes,
+        "a restart at the limit is not a goal: {every:?}"
+    );
+    c.learn.episode_limit = 7;
+    let seven = last(&c);
+    let steps = seven.transitions / c.learn.envs as u64;
+    // At least one end per 7 steps in each environment, and goals still counted as goals.
+    assert!(
+        seven.episodes >= (steps / 7) * c.learn.envs as u64,
+        "{seven:?}"
+    );
+    assert!(seven.successes <= seven.episodes);
+}
+
+/// A theta whose argmax is `u` at every belief.
+fn argmax_everywhere(g: &TeamGame, u: usize) -> Vec<f32> {
+    let na = g.joint_actions;
+    (0..g.joint_states * na)
+        .map(|i| if i % na == u { 10.0 } else { 0.0 })
+        .collect()
+}
+
+/// The protocol's evaluation of `theta` under `method`'s rule, with an empty history.
+fn evaluate_rule(g: &Arc<TeamGame>, method: Method, theta: &[f32]) -> train::EvalStats {
+    let h = History::new(1, Metric::L2);
+    train::evaluate(
+        &cfg(method),
+        g,
+        method,
+        theta,
+        &h,
+        0,
+        &Device::Cpu,
+        &mut |_, _| {},
+    )
+    .unwrap()
+}
+
+#[test]
+fn evaluation_counts_the_trials_whose_first_move_collides() {
+    // ISR*'s robot B starts right behind A, as on every shipped map.
+    let g = game_on(scenario::load_map("isr").unwrap(), 2, CAMERA);
+    let start = g.decode(g.start_state());
+    let na = g.joint_actions;
+    let colliding = (0..na)
+        .find(|&u| g.collides(&start, u))
+        .expect("B starts one move behind A");
+    let safe = (0..na).find(|&u| !g.collides(&start, u)).unwrap();
+    // Central plays the everywhere-argmax on every first step.
+    let first = |u: usize| evaluate_rule(&g, Method::Central, &argmax_everywhere(&g, u));
+    let bad = first(colliding);
+    assert_eq!(bad.first_step_collisions, 1.0, "{bad:?}");
+    assert!(bad.collisions_per_trial >= 1.0, "{bad:?}");
+    let good = first(safe);
+    assert_eq!(good.first_step_collisions, 0.0, "{good:?}");
+}
+
+#[test]
+fn evaluation_counts_the_failed_trials_that_stall() {
+    let g = game(2, CAMERA);
+    let na = g.joint_actions;
+    let start = g.decode(g.start_state());
+    let stays = |u: usize| {
+        !g.collides(&start, u)
+            && (0..2).all(|r| {
+                let m = g.robot_moves(start[r], g.action_of(u, r));
+                m.len == 1 && m.to[0] as usize == start[r]
+            })
+    };
+    let wait = (0..na)
+        .find(|&u| stays(u))
+        .expect("a joint action that waits");
+    // Waiting is the argmax at every belief: every trial sits at the start to the end.
+    let stuck = evaluate_rule(&g, Method::Central, &argmax_everywhere(&g, wait));
+    assert_eq!(
+        (stuck.success, stuck.stalled_failures),
+        (0.0, 1.0),
+        "{stuck:?}"
+    );
+    let s = evaluate_rule(&g, Method::Qmdp, &train::qmdp(&g));
+    assert!(
+        s.stalled_failures <= 1.0 - s.success && s.stalled_failures < 0.05,
+        "{s:?}"
+    );
+}
+
+#[test]
+fn qmdp_reaches_the_goal_on_a_small_map() {
+    let g = game(2, CAMERA);
+    let s = evaluate_rule(&g, Method::Qmdp, &train::qmdp(&g));
+    assert!(s.success >= 0.9, "QMDP success {}", s.success);
+}
+
+#[test]
+fn the_relaxed_start_bounds_the_team_optimum_from_above() {
+    // Optimism is what keeps exploration going; a table below Q* anywhere would be a bug.
+    for robots in [1, 2] {
+        let g = game(robots, CAMERA);
+        let q = train::qmdp(&g);
+        let na = g.joint_actions;
+        let tables = [
+            ("relaxed", caql::learn::init::relaxed_theta(&g)),
+            ("solo", caql::learn::init::solo_theta(&g)),
+        ];
+        for (name, h) in &tables {
+            let mut tight = 0;
+            for x in (0..g.joint_states).filter(|&x| g.valid(&g.decode(x))) {
+                for u in 0..na {
+                    let (hv, qv) = (h[x * na + u] as f64, q[x * na + u] as f64);
+                    assert!(
+                        hv >= qv - 1e-3,
+                        "{robots} robots, {name}, x {x} u {u}: {hv} < Q* {qv} (diff {})",
+                        qv - hv
+                    );
+                    tight += ((hv - qv).abs() < 1e-3) as usize;
+                }
+            }
+            // One robot alone is no relaxation at all: the table is Q* itself.
+            if robots == 1 {
+                assert_eq!(tight, g.valid_joint_states() * na, "{name}");
+            }
+        }
+        // Each robot alone knows less than the team without collisions.
+        let (relaxed, solo) = (&tables[0].1, &tables[1].1);
+        assert!(relaxed.iter().zip(solo).all(|(r, s)| *r <= *s + 1e-3));
+    }
+}
+
+#[test]
+fn checkpoint_round_trip_and_corruption() {
+    let g = game(2, CAMERA);
+    let t = train::train(&cfg(Method::Caql), &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    let header = caql::checkpoint::Header {
+        scenario: "small".into(),
+        method: "caql".into(),
+        joint_states: g.joint_states,
+        joint_actions: g.joint_actions,
+        transitions: t.transitions,
+        history_capacity: t.history.capacity(),
+        metric: Metric::L2,
+        plays: t.history.len(),
+        resume: None,
+        visits: false,
+    };
+    let counts: Vec<f32> = (0..t.theta.len()).map(|k| k as f32 * 0.5).collect();
+    for visits in [None, Some(&counts[..])] {
+        let bytes = caql::checkpoint::encode(&header, &t.theta, visits, &t.history);
+        let back = caql::checkpoint::decode(&bytes, Path::new("p.bin")).unwrap();
+        assert_eq!(back.header.visits, visits.is_some());
+        assert_eq!(
+            back.header,
+            caql::checkpoint::Header {
+                visits: visits.is_some(),
+                ..header.clone()
+            }
+        );
+        assert_eq!(back.theta, t.theta);
+        assert_eq!(back.visits.as_deref(), visits);
+        assert_eq!(
+            back.history.in_order().collect::<Vec<_>>(),
+            t.history.in_order().collect::<Vec<_>>()
+        );
+    }
+    let bytes = caql::checkpoint::encode(&header, &t.theta, Some(&counts), &t.history);
+    for cut in [0, 10, bytes.len() / 2, bytes.len() - 1] {
+        let e = caql::checkpoint::decode(&bytes[..cut], Path::new("p.bin"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("p.bin"), "{e}");
+    }
+    let mut bad = bytes.clone();
+    bad[bytes.len() / 2] ^= 1;
+    assert!(
+        caql::checkpoint::decode(&bad, Path::new("p.bin"))
+            .unwrap_err()
+            .to_string()
+            .contains("checksum")
+    );
+    let mut v2 = bytes.clone();
+    v2[8] = 9;
+    assert!(
+        caql::checkpoint::decode(&v2, Path::new("p.bin"))
+            .unwrap_err()
+            .to_string()
+            .contains("version")
+    );
+}
+
+/// A theta that is no longer finite stops the step with `Diverged` before any rule draws
+/// from an empty D_t, under every method.
+#[test]
+fn a_non_finite_q_value_stops_the_step() {
+    let g = game(2, CAMERA);
+    for m in Method::ALL {
+        let c = cfg(m);
+        let mut backend: Box<dyn Backend> = Box::new(CpuBackend::new(g.clone(), 2));
+        let mut theta = vec![0.0f32; g.joint_states * g.joint_actions];
+        theta.iter_mut().step_by(3).for_each(|v| *v = f32::NAN);
+        backend.set_theta(&theta);
+        let mut envs = caql::learn::run::Envs::new(g.clone(), backend, 1, 0);
+        let mut h = History::new(10, Metric::L2);
+        let r = envs.step(&c, m, &mut h, 40, true, 0.1, &[false, false], &mut [0.0; 2]);
+        match r {
+            Err(caql::error::Error::Diverged { transitions, what }) => {
+                assert_eq!(transitions, 40);
+                assert!(what.contains("NaN"), "{what}");
+            }
+            other => panic!("{m:?}: {other:?}"),
+        }
+    }
+}
+
+/// Settings that made the summed update overshoot (a step size far above one) now learn a
+/// finite theta: the batched update never moves an entry past its targets.
+#[test]
+fn a_huge_step_size_no_longer_diverges() {
+    let g = game(2, CAMERA);
+    for m in [Method::Caql, Method::NoCoord, Method::Central] {
+        let mut c = cfg(m);
+        c.learn.alpha0 = 1e30;
+        c.learn.envs = 64;
+        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        assert!(t.theta.iter().all(|v| v.is_finite()), "{m:?}");
+    }
+}

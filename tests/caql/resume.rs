@@ -1,0 +1,458 @@
+//! Checkpoints: an interrupted and resumed run ends bit-identical to an uninterrupted one, and
+//! a process killed while writing one leaves the previous one loadable.
+use super::*;
+use caql::config::{AlphaBy, Method};
+use caql::learn::train::{self, CurveRow, Trainer};
+use std::process::Command;
+
+fn learning_columns(c: &[CurveRow]) -> Vec<(u64, u64, u64, u64, u64)> {
+    c.iter()
+        .map(|r| {
+            (
+                r.transitions,
+                r.total_reward.to_bits(),
+                r.successes,
+                r.collisions,
+                r.coordination.to_bits(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_resumed_run_ends_bit_identical() {
+    let g = game(2, CAMERA);
+    for (method, alpha_by) in [
+        (Method::Caql, AlphaBy::Visits),
+        (Method::Caql, AlphaBy::Transitions),
+        (Method::NoCoord, AlphaBy::Visits),
+    ] {
+        let mut c = Config::default();
+        c.learn.method = method;
+        c.learn.alpha_by = alpha_by;
+        c.learn.transitions = 3000;
+        c.learn.envs = 5;
+        c.learn.log_every = 250;
+        c.learn.theta0 = 1.0;
+        c.abap.history = 400;
+        let whole = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        for stop_at in [5, 1205, 2995] {
+            let mut first = Trainer::new(&c, &g, &Device::Cpu).unwrap();
+            first.run(stop_at, &mut |_, _| {}, &|| false).unwrap();
+            let (theta, visits, snap) = first.snapshot();
+            assert_eq!(visits.is_some(), alpha_by == AlphaBy::Visits);
+            let header = caql::checkpoint::Header {
+                scenario: "small".into(),
+                method: method.name().into(),
+                joint_states: g.joint_states,
+                joint_actions: g.joint_actions,
+                transitions: first.t(),
+                history_capacity: first.history.capacity(),
+                metric: first.history.metric(),
+                plays: first.history.len(),
+                resume: Some(snap),
+                visits: false,
+            };
+            let bytes =
+                caql::checkpoint::encode(&header, &theta, visits.as_deref(), &first.history);
+            drop(first);
+            let saved = caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
+            if alpha_by == AlphaBy::Visits {
+                // Without the counts the run could not go on as it was: refused, not guessed.
+                let e = Trainer::resume(
+                    &c,
+                    &g,
+                    &Device::Cpu,
+                    &saved.theta,
+                    None,
+                    saved.history.clone(),
+                    saved.header.resume.clone().unwrap(),
+                )
+                .err()
+                .expect("no counts, no resume")
+                .to_string();
+                assert!(e.contains("learn.alpha_by"), "{e}");
+            }
+            let mut second = Trainer::resume(
+                &c,
+                &g,
+                &Device::Cpu,
+                &saved.theta,
+                saved.visits.as_deref(),
+                saved.history,
+                saved.header.resume.unwrap(),
+            )
+            .unwrap();
+            second
+                .run(c.learn.transitions, &mut |_, _| {}, &|| false)
+                .unwrap();
+            let resumed = second.finish();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&resumed.theta),
+                bits(&whole.theta),
+                "{method:?} stopped at {stop_at}: theta"
+            );
+            assert_eq!(
+                learning_columns(&resumed.curve),
+                learning_columns(&whole.curve),
+                "{method:?} stopped at {stop_at}: curve"
+            );
+            assert!(
+                resumed.history.in_order().eq(whole.history.in_order()),
+                "{method:?} stopped at {stop_at}: history"
+            );
+        }
+    }
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("caql-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn caql_cmd() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_caql"));
+    c.args(["--quiet", "--backend", "cpu", "--threads", "2"]);
+    c
+}
+
+fn wait_for(path: &Path, child: &mut std::process::Child) {
+    let t = std::time::Instant::now();
+    while !path.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "training ended before its first checkpoint"
+        );
+        assert!(t.elapsed().as_secs() < 120, "no checkpoint after 120 s");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// Table I without its timings: the figures must not depend on how the jobs were spread.
+fn table_without_times(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.retain(|k, _| !matches!(k.as_str(), "wall_s" | "train_s" | "threads"));
+            m.values_mut().for_each(table_without_times);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(table_without_times),
+        _ => {}
+    }
+}
+
+#[test]
+fn reproduce_side_by_side_matches_one_job_at_a_time() {
+    let dir = scratch("repro");
+    let mut tables = Vec::new();
+    for threads in ["1", "2"] {
+        let out = dir.join(threads);
+        let st = Command::new(env!("CARGO_BIN_EXE_caql"))
+            .args(["--quiet", "--backend", "cpu", "--threads", threads])
+            .args(["reproduce", "--scenarios", "isr,mit", "--set"])
+            .args(["learn.transitions=4000", "--set", "eval.trials=40"])
+            .args(["--set", "eval.horizon=60", "--set", "abap.history=500"])
+            .arg("-o")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let text = std::fs::read_to_string(out.join("table1.json")).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["scenarios"].as_array().unwrap().len(), 2);
+        assert!(out.join("fig3-mit.svg").exists());
+        table_without_times(&mut v);
+        tables.push(v);
+    }
+    assert_eq!(tables[0], tables[1], "1 thread vs 2 threads");
+    let o = caql_cmd()
+        .args(["reproduce", "--set", "learn.method=\"central\"", "-o"])
+        .arg(dir.join("bad"))
+        .output()
+        .unwrap();
+    let (code, err) = (o.status.code(), String::from_utf8_lossy(&o.stderr));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("learn.method"), "{err}");
+    assert!(!dir.join("bad").exists(), "nothing written on bad input");
+}
+
+#[test]
+fn sweep_runs_every_seed_and_reports_them() {
+    let dir = scratch("sweep");
+    let o = caql_cmd()
+        .args(["sweep", "--scenarios", "isr", "--methods", "caql,no-coord"])
+        .args([
+            "--seeds",
+            "1,2,3",
+            "--jobs",
+            "2",
+            "--set",
+            "learn.transitions=2000",
+        ])
+        .args([
+            "--set",
+            "eval.trials=10",
+            "--set",
+            "eval.horizon=30",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for m in ["caql", "no-coord"] {
+        for seed in 1..=3 {
+            let run = dir.join(format!("isr-{m}-s{seed}"));
+            assert!(run.join("eval.json").exists(), "{}", run.display());
+            // The paper's comparison: the other rules on CAQL's own theta.
+            let same_theta = run.join("eval-no-coord.json").exists();
+            assert_eq!(same_theta, m == "caql", "{}", run.display());
+        }
+    }
+    let table = std::fs::read_to_string(dir.join("table1.md")).unwrap();
+    assert!(table.contains("ISR*"), "{table}");
+    assert!(table.contains("central's rule on caql's theta"), "{table}");
+    let json = |p: std::path::PathBuf| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let doc = json(dir.join("table1.json"));
+    let gaps = &doc["rows"][0]["methods"]["caql - no-coord's rule on caql's theta, per seed"];
+    assert_eq!(gaps.as_array().map(|g| g.len()), Some(3), "{doc}");
+    for g in gaps.as_array().unwrap() {
+        let run = dir.join(format!("isr-caql-s{}", g["seed"]));
+        let ret = |f: &str| json(run.join(f))["stats"]["mean_return"].as_f64().unwrap();
+        let want = ret("eval.json") - ret("eval-no-coord.json");
+        assert!(
+            (g["gap"].as_f64().unwrap() - want).abs() < 1e-12,
+            "{g} vs {want}"
+        );
+    }
+    let bad = caql_cmd()
+        .args(["sweep", "--jobs", "0", "--out"])
+        .arg(dir.join("bad"))
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+}
+
+#[test]
+fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
+    let dir = scratch("sigint");
+    let set = [
+        "--set",
+        "learn.method=\"caql\"",
+        "--set",
+        "learn.transitions=40000",
+        "--set",
+        "learn.checkpoint_every=4000",
+        "--set",
+        "abap.history=2000",
+    ];
+    let whole = dir.join("whole");
+    let st = caql_cmd()
+        .args(["train", "configs/isr.toml"])
+        .args(set)
+        .arg("-o")
+        .arg(&whole)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let cut = dir.join("cut");
+    let mut child = caql_cmd()
+        .args(["train", "configs/isr.toml"])
+        .args(set)
+        .arg("-o")
+        .arg(&cut)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&cut.join("checkpoint.bin"), &mut child);
+    // The shell's own kill: no procps needed.
+    let ok = Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", child.id())])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let out = child.wait_with_output().unwrap();
+    let msg = String::from_utf8_lossy(&out.stderr);
+    if out.status.code() == Some(130) {
+        assert!(msg.contains("--resume"), "{msg}");
+        let st = caql_cmd()
+            .args(["train", "--resume"])
+            .arg(&cut)
+            .status()
+            .unwrap();
+        assert!(st.success());
+    } else {
+        // The signal came after the last step: the run finished normally.
+        assert!(out.status.success(), "{msg}");
+    }
+    let a = std::fs::read(whole.join("params.bin")).unwrap();
+    let b = std::fs::read(cut.join("params.bin")).unwrap();
+    assert!(a == b, "params.bin differs after resuming");
+    let cols = |p: &Path| -> Vec<String> {
+        std::fs::read_to_string(p)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                format!("{} {} {} {} {}", f[0], f[1], f[2], f[3], f[8])
+            })
+            .collect()
+    };
+    assert_eq!(cols(&whole.join("curve.csv")), cols(&cut.join("curve.csv")));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_kill_during_a_checkpoint_write_leaves_the_previous_one() {
+    let dir = scratch("kill");
+    let run = dir.join("run");
+    // A checkpoint of about 2 MB after every step: most kills land in or near a write.
+    let mut loaded = 0;
+    for delay_ms in [150u64, 230, 310, 470, 610] {
+        let _ = std::fs::remove_dir_all(&run);
+        let mut child = caql_cmd()
+            .args([
+                "train",
+                "configs/isr.toml",
+                "--set",
+                "learn.method=\"no-coord\"",
+                "--set",
+                "learn.transitions=100000000",
+                "--set",
+                "learn.checkpoint_every=8",
+            ])
+            .arg("-o")
+            .arg(&run)
+            .spawn()
+            .unwrap();
+        wait_for(&run.join("checkpoint.bin"), &mut child);
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        child.kill().unwrap();
+        child.wait().unwrap();
+        let saved = caql::checkpoint::read(&run.join("checkpoint.bin"))
+            .unwrap_or_else(|e| panic!("after a kill at {delay_ms} ms: {e}"));
+        let h = &saved.header;
+        assert_eq!(saved.theta.len(), h.joint_states * h.joint_actions);
+        assert!(h.resume.is_some());
+        assert!(
+            h.visits,
+            "the default step size counts visits, so the checkpoint holds them"
+        );
+        loaded += 1;
+    }
+    assert_eq!(loaded, 5);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Checkpoints whose checksum is valid but whose contents are not: each is refused with a
+/// one-line message, not accepted and not a panic later.
+#[test]
+fn crafted_checkpoints_with_valid_checksums_are_refused() {
+    let g = game(2, CAMERA);
+    let mut c = Config::default();
+    c.learn.transitions = 200;
+    c.learn.envs = 3;
+    c.abap.history = 100;
+    let mut tr = Trainer::new(&c, &g, &Device::Cpu).unwrap();
+    tr.run(120, &mut |_, _| {}, &|| false).unwrap();
+    let (theta, visits, snap) = tr.snapshot();
+    let header = caql::checkpoint::Header {
+        scenario: "small".into(),
+        method: "caql".into(),
+        joint_states: g.joint_states,
+        joint_actions: g.joint_actions,
+        transitions: tr.t(),
+        history_capacity: tr.history.capacity(),
+        metric: tr.history.metric(),
+        plays: tr.history.len(),
+        resume: Some(snap.clone()),
+        visits: false,
+    };
+    let decode =
+        |h: &caql::checkpoint::Header, theta: &[f32], v: Option<&[f32]>, hist: &History| {
+            let bytes = caql::checkpoint::encode(h, theta, v, hist);
+            caql::checkpoint::decode(&bytes, Path::new("ck.bin")).map(|_| ())
+        };
+    decode(&header, &theta, visits.as_deref(), &tr.history).expect("the genuine one reads");
+    let mut nan = theta.clone();
+    nan[7] = f32::NAN;
+    let mut neg = visits.clone().unwrap();
+    neg[3] = -1.0;
+    let mut empty = header.clone();
+    empty.resume.as_mut().unwrap().beliefs[1] = caql::belief::sparse::SparseBelief {
+        initial: false,
+        idx: vec![],
+        p: vec![],
+    };
+    let mut unsorted = header.clone();
+    unsorted.resume.as_mut().unwrap().beliefs[0] = caql::belief::sparse::SparseBelief {
+        initial: false,
+        idx: vec![5, 2],
+        p: vec![0.5, 0.5],
+    };
+    let mut absurd_t = header.clone();
+    absurd_t.transitions = u64::MAX;
+    let mut far_state = header.clone();
+    far_state.resume.as_mut().unwrap().states[0] = g.joint_states;
+    let mut bad_key = tr.history.clone();
+    let mut k = BeliefKey::from_pairs([(1, 0.5), (2, 0.5)]);
+    k.idx[1] = 1;
+    bad_key.push(Play {
+        key: k,
+        action: 0,
+        time: 1,
+    });
+    let cases: Vec<(&str, caql::error::Result<()>)> = vec![
+        (
+            "NaN theta",
+            decode(&header, &nan, visits.as_deref(), &tr.history),
+        ),
+        (
+            "negative count",
+            decode(&header, &theta, Some(&neg), &tr.history),
+        ),
+        (
+            "empty belief",
+            decode(&empty, &theta, visits.as_deref(), &tr.history),
+        ),
+        (
+            "unsorted belief",
+            decode(&unsorted, &theta, visits.as_deref(), &tr.history),
+        ),
+        (
+            "absurd t",
+            decode(&absurd_t, &theta, visits.as_deref(), &tr.history),
+        ),
+        (
+            "state out of range",
+            decode(&far_state, &theta, visits.as_deref(), &tr.history),
+        ),
+        (
+            "repeated key index",
+            decode(
+                &caql::checkpoint::Header {
+                    plays: bad_key.len(),
+                    ..header.clone()
+                },
+                &theta,
+                visits.as_deref(),
+                &bad_key,
+            ),
+        ),
+    ];
+    for (what, r) in cases {
+        let msg = r.expect_err(what).to_string();
+        assert!(
+            msg.starts_with("ck.bin: ") && !msg.contains('\n'),
+            "{what}: {msg}"
+        );
+    }
+}
