@@ -268,6 +268,7 @@ impl Config {
             })
         };
         if let Some(text) = text {
+            let text = text.strip_prefix('\u{feff}').unwrap_or(text);
             let file: toml::Table = text.parse().map_err(|e: toml::de::Error| {
                 Error::invalid(origin.clone(), one_line(&e.to_string()))
             })?;

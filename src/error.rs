@@ -20,10 +20,10 @@ impl std::fmt::Display for Span {
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A malformed text input (map, `.POMDP`, config) at a known position.
-    #[error("{span}: {msg}")]
+    #[error("{span}: {}", clip_quoted(msg))]
     Parse { span: Span, msg: String },
     /// A well-formed input whose content is invalid (a value out of range, a key unknown...).
-    #[error("{origin}: {msg}")]
+    #[error("{}: {}", clip_quoted(origin), clip_quoted(msg))]
     Invalid { origin: String, msg: String },
     /// Reading or writing a file failed. The OS error is part of the message, not a separate
     /// source, so an error chain prints it once.
@@ -65,6 +65,44 @@ impl Error {
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
+
+/// The longest quoted token a message echoes whole.
+const ECHO: usize = 40;
+
+/// `msg` with every quoted token ('...') longer than `ECHO` characters cut, so that a
+/// 5 MB number in a file still gives a short line.
+pub fn clip_quoted(msg: &str) -> std::borrow::Cow<'_, str> {
+    if msg.len() <= 2 * ECHO + 80 && !msg.contains('\n') {
+        return msg.into();
+    }
+    let mut out = String::new();
+    let mut parts = msg.split('\'');
+    if let Some(first) = parts.next() {
+        out.push_str(&clip_plain(first));
+    }
+    for (i, part) in parts.enumerate() {
+        out.push('\'');
+        let quoted = i % 2 == 0;
+        let n = part.chars().count();
+        if quoted && n > ECHO {
+            out.extend(part.chars().take(ECHO - 8));
+            out.push_str(&format!("... ({n} characters)"));
+        } else {
+            out.push_str(&clip_plain(part));
+        }
+    }
+    out.into()
+}
+
+/// Unquoted text: one line, at most a few hundred characters.
+fn clip_plain(s: &str) -> String {
+    let one: String = s.chars().map(|c| if c == '\n' { ' ' } else { c }).collect();
+    if one.chars().count() > 400 {
+        one.chars().take(400).chain("...".chars()).collect()
+    } else {
+        one
+    }
+}
 
 /// Reads a whole text file, naming it on failure.
 pub fn read_text(path: &std::path::Path) -> Result<String> {

@@ -6,6 +6,7 @@ pub mod belief;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod footprint;
 pub mod gpu;
 pub mod history;
 pub mod kernels;

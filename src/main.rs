@@ -9,7 +9,10 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
     }
-    let args = cli::Cli::parse();
+    let args = match cli::Cli::try_parse() {
+        Ok(a) => a,
+        Err(e) => cli::usage_exit(e),
+    };
     if let Err((msg, code)) = cli::run(args) {
         eprintln!("caql: {msg}");
         std::process::exit(code);

@@ -73,7 +73,8 @@ pub fn load_map(name: &str) -> Result<Map> {
         return Ok(m);
     }
     let p = Path::new(name);
-    if p.exists() {
+    if p.exists() || name.contains(std::path::MAIN_SEPARATOR) || name.ends_with(".map") {
+        // A path: a missing file is reported as one, not as an unknown scenario.
         return Map::read(p);
     }
     let ids: Vec<&str> = SCENARIOS.iter().map(|s| s.id).collect();

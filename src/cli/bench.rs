@@ -132,11 +132,15 @@ fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Val
     let step = Config::default().step_size(0);
     let (mut filter, mut observe, mut key, mut learn, mut steps) = (0.0, 0.0, 0.0, 0.0, 0u64);
     // Warm up: beliefs leave the initial one, which is diffuse.
+    let clock = Instant::now();
     for _ in 0..3 {
         sim.step();
         backend.filter(&sim.actions, &sim.obs, &sim.skip, None);
+        if clock.elapsed().as_secs_f64() > seconds / 10.0 {
+            break;
+        }
     }
-    while filter + observe < seconds || steps < 3 {
+    while filter + observe < seconds || steps < 1 {
         let goals = sim.step();
         let t = Instant::now();
         backend.filter(&sim.actions, &sim.obs, &sim.skip, Some(&mut q_next));
@@ -226,7 +230,7 @@ fn train_step(
     let abap_before = envs.abap_seconds;
     let start = Instant::now();
     let mut steps = 0u64;
-    while start.elapsed().as_secs_f64() < seconds || steps < 2 {
+    while start.elapsed().as_secs_f64() < seconds || steps < 1 {
         envs.step(
             &cfg,
             method,

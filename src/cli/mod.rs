@@ -38,7 +38,7 @@ pub struct Cli {
     /// Print a machine-readable JSON summary.
     #[arg(long, global = true)]
     json: bool,
-    /// Worker threads (default: all cores). Results do not depend on it.
+    /// Worker threads (default: all cores; at most 4 per core). Results do not depend on it.
     #[arg(long, global = true)]
     threads: Option<usize>,
     /// Where beliefs and theta live: `auto` takes a hardware GPU adapter when one exists
@@ -182,8 +182,12 @@ enum Cmd {
 /// Runs the command; `Err` carries the message and the exit code.
 pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
     if let Some(n) = cli.threads {
-        if n == 0 {
-            return Err(("--threads must be at least 1".into(), 2));
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        if n == 0 || n > 4 * cores {
+            return Err((
+                format!("--threads must be 1..={} (4 per core), not {n}", 4 * cores),
+                2,
+            ));
         }
         let _ = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -223,7 +227,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
         Cmd::Scenarios => scenarios(cli),
         Cmd::Show { scenario } => {
             let map = scenario::load_map(scenario)?;
-            print!("{}", show::draw(&map));
+            print!("{}", show::draw(&map)?);
             Ok(())
         }
         Cmd::Simulate {
@@ -346,6 +350,7 @@ fn dispatch(cli: &Cli) -> Result<()> {
 
 pub(crate) fn game_of(cfg: &Config) -> Result<Arc<TeamGame>> {
     let map = scenario::load_map(&cfg.game.scenario)?;
+    let from_file = scenario::find(&cfg.game.scenario).is_none();
     let sensing = match cfg.game.sensing {
         SensingKind::Camera => Sensing::Camera {
             p_cell: cfg.game.p_cell,
@@ -353,13 +358,21 @@ pub(crate) fn game_of(cfg: &Config) -> Result<Arc<TeamGame>> {
         },
         SensingKind::Onboard => Sensing::Onboard,
     };
-    Ok(Arc::new(TeamGame::new(
+    let game = TeamGame::new(
         map,
         cfg.game.robots,
         sensing,
         cfg.game.gamma,
         cfg.memory_limit_bytes as u128,
-    )?))
+    )
+    .map_err(|e| match e {
+        // Name the map file as well as the key.
+        Error::Invalid { origin, msg } if from_file && origin == "game.robots" => {
+            Error::invalid(format!("{}: {origin}", cfg.game.scenario), msg)
+        }
+        other => other,
+    })?;
+    Ok(Arc::new(game))
 }
 
 pub(crate) fn bar(cli: &Cli, len: u64, what: &str) -> ProgressBar {
@@ -663,9 +676,11 @@ pub(crate) fn train_run(
     // still ends in a checkpoint.
     interrupt::watch();
     let game = game_of(cfg)?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let started = std::time::Instant::now();
     let device = device(cli)?;
+    // Refused before the run folder is touched.
+    train::check_footprint(cfg, &game, device)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let ck_path = dir.join("checkpoint.bin");
     if cfg.learn.method == Method::Qmdp {
         let trained = train::train(cfg, &game, device, &mut |_, _| {})?;
@@ -755,7 +770,9 @@ pub(crate) fn train_run(
     } else if cli.json {
         println!(
             "{}",
-            serde_json::json!({"run": dir, "transitions": trained.transitions, "wall_s": wall, "final": trained.curve.last()})
+            serde_json::json!({"run": dir, "transitions": trained.transitions, "wall_s": wall, "final": trained.curve.last(),
+                "peak_memory_bytes": peak_memory_bytes(),
+                "estimated_memory_bytes": caql::footprint::training(cfg, caql::footprint::Sizes::new(game.map.cells, game.robots), matches!(device, Device::Gpu(_))).total() as u64})
         );
     } else if !cli.quiet {
         let last = trained.curve.last();
@@ -953,4 +970,50 @@ fn eval_run(cli: &Cli, run: &Path, set: &[String], rule: Option<&str>) -> Result
         );
     }
     Ok(())
+}
+
+/// This process's peak resident memory so far: the kernel's high-water mark of this program's
+/// memory (`VmHWM`), which, unlike `getrusage`, does not carry over a parent's peak across exec.
+pub(crate) fn peak_memory_bytes() -> u64 {
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else {
+        return 0;
+    };
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// Help and version print as clap writes them; a usage mistake is one line, exit status 2.
+pub fn usage_exit(e: clap::Error) -> ! {
+    use clap::error::ErrorKind;
+    if matches!(
+        e.kind(),
+        ErrorKind::DisplayHelp
+            | ErrorKind::DisplayVersion
+            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    ) {
+        e.exit();
+    }
+    let text = e.render().to_string();
+    let first = text
+        .lines()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("bad arguments")
+        .trim_start_matches("error: ");
+    // clap lists missing arguments on the lines after the first.
+    let more: Vec<&str> = text
+        .lines()
+        .skip(1)
+        .map(str::trim)
+        .take_while(|l| !l.is_empty())
+        .collect();
+    let detail = if first.ends_with(':') && !more.is_empty() {
+        format!(" {}", more.join(", "))
+    } else {
+        String::new()
+    };
+    eprintln!("caql: {first}{detail} (see --help)");
+    std::process::exit(2);
 }

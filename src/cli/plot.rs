@@ -171,6 +171,13 @@ pub fn read_run(dir: &Path) -> Result<(String, Vec<CurveRow>)> {
             )
         })?);
     }
+    if rows.is_empty() {
+        return Err(Error::invalid(
+            curve_path.display().to_string(),
+            "holds no rows: the run logged no point of its learning curve",
+        )
+        .into());
+    }
     Ok((label, rows))
 }
 

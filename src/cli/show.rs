@@ -5,24 +5,35 @@ use caql::model::map::{Map, Side};
 use std::fmt::Write as _;
 
 const W: usize = 6;
+/// The most characters a drawing may hold (a terminal shows far fewer).
+pub const MAX_CHARS: u64 = 4 << 20;
 
-pub fn draw(map: &Map) -> String {
+pub fn draw(map: &Map) -> caql::error::Result<String> {
     let pos = map.layout();
-    let (minx, miny) = (
-        pos.iter().map(|p| p.0).min().unwrap(),
-        pos.iter().map(|p| p.1).min().unwrap(),
-    );
-    let (maxx, maxy) = (
-        pos.iter().map(|p| p.0).max().unwrap(),
-        pos.iter().map(|p| p.1).max().unwrap(),
-    );
-    let cols = (maxx - minx + 1) as usize * W;
-    let rows = (maxy - miny + 1) as usize * 2;
+    let span = |f: fn(&(i32, i32)) -> i32| {
+        let lo = pos.iter().map(f).min().unwrap_or(0);
+        let hi = pos.iter().map(f).max().unwrap_or(0);
+        (lo, (hi as i64 - lo as i64 + 1) as u64)
+    };
+    let ((minx, width), (miny, height)) = (span(|p| p.0), span(|p| p.1));
+    let chars = width * W as u64 * height * 2;
+    if chars > MAX_CHARS {
+        return Err(caql::error::Error::invalid(
+            format!("map '{}'", map.name),
+            format!(
+                "its drawing would be {} columns x {} rows, more than caql show draws ({MAX_CHARS} characters)",
+                width * W as u64,
+                height * 2
+            ),
+        ));
+    }
+    let cols = width as usize * W;
+    let rows = height as usize * 2;
     let mut grid = vec![vec![' '; cols]; rows];
     let at = |c: usize| {
         (
-            ((pos[c].0 - minx) as usize) * W,
-            ((pos[c].1 - miny) as usize) * 2,
+            (pos[c].0 as i64 - minx as i64) as usize * W,
+            (pos[c].1 as i64 - miny as i64) as usize * 2,
         )
     };
     let mut long = Vec::new();
@@ -87,5 +98,5 @@ pub fn draw(map: &Map) -> String {
                 .map_or(0, |p| p.len() - 1)
         );
     }
-    out
+    Ok(out)
 }

@@ -60,13 +60,17 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
     }
     // Every run's config must parse before anything starts.
     let configs = a.out.join("configs");
+    for s in &a.scenarios {
+        let sc = scenario::find(s).unwrap();
+        let path = configs.join(format!("{s}.toml"));
+        Config::from_text(Some(sc.config), &path.display().to_string(), &a.set)?;
+    }
     std::fs::create_dir_all(&configs).map_err(|e| Error::io(&configs, e))?;
     let exe = std::env::current_exe()?.display().to_string();
     let mut jobs = Vec::new();
     for s in &a.scenarios {
         let sc = scenario::find(s).unwrap();
         let path = configs.join(format!("{s}.toml"));
-        Config::from_text(Some(sc.config), &path.display().to_string(), &a.set)?;
         caql::checkpoint::write_atomic(&path, sc.config.as_bytes())?;
         for m in &a.methods {
             for seed in &a.seeds {
@@ -86,7 +90,8 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
                 ]) {
                     train.extend(["--set".into(), kv]);
                 }
-                train.extend(["-o".into(), dir.display().to_string()]);
+                // The sweep owns its folder: a rerun replaces its runs.
+                train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
                 let mut commands = vec![train, eval.clone()];
                 if Method::parse(m) == Some(Method::Caql) {
                     for rule in SAME_THETA_RULES {

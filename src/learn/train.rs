@@ -80,6 +80,7 @@ pub struct Trainer<'a> {
 
 impl<'a> Trainer<'a> {
     pub fn new(cfg: &'a Config, game: &Arc<TeamGame>, device: &Device) -> Result<Trainer<'a>> {
+        check_footprint(cfg, game, device)?;
         let theta = super::init::initial_theta(&cfg.learn, game);
         Trainer::start(cfg, game, device, theta.as_deref())
     }
@@ -118,7 +119,8 @@ impl<'a> Trainer<'a> {
         })
     }
 
-    /// Goes on from a checkpoint's theta, history and snapshot.
+    /// Goes on from a checkpoint's theta, history and snapshot (checked against the memory
+    /// limit by the caller's `check_footprint`).
     pub fn resume(
         cfg: &'a Config,
         game: &Arc<TeamGame>,
@@ -128,6 +130,7 @@ impl<'a> Trainer<'a> {
         history: History,
         snap: Snapshot,
     ) -> Result<Trainer<'a>> {
+        check_memory(cfg, game, device)?;
         let e = cfg.learn.envs;
         let counted = cfg.learn.alpha_by == crate::config::AlphaBy::Visits;
         if counted && visits.is_none() {
@@ -274,6 +277,27 @@ impl<'a> Trainer<'a> {
 
 /// Learns `cfg.learn.transitions` transitions with `cfg.learn.envs` environments.
 /// `progress(done, total)` is called after every step.
+/// Refuses, before allocating, a run that would pass `memory_limit_bytes` or whose relaxed
+/// start would take far longer than learning.
+pub fn check_footprint(cfg: &Config, game: &TeamGame, device: &Device) -> Result<()> {
+    check_memory(cfg, game, device)?;
+    let sizes = crate::footprint::Sizes::new(game.map.cells, game.robots);
+    if cfg.learn.init == crate::config::Init::Relaxed || cfg.learn.method == Method::Qmdp {
+        crate::footprint::check_relaxed_work(sizes)?;
+    }
+    Ok(())
+}
+
+/// The memory part of `check_footprint`.
+fn check_memory(cfg: &Config, game: &TeamGame, device: &Device) -> Result<()> {
+    let sizes = crate::footprint::Sizes::new(game.map.cells, game.robots);
+    let gpu = matches!(device, Device::Gpu(_));
+    crate::footprint::training(cfg, sizes, gpu).check(
+        &format!("training {} environments", cfg.learn.envs),
+        cfg.memory_limit_bytes as u128,
+    )
+}
+
 pub fn train(
     cfg: &Config,
     game: &Arc<TeamGame>,
@@ -281,6 +305,7 @@ pub fn train(
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<Trained> {
     if cfg.learn.method == Method::Qmdp {
+        check_footprint(cfg, game, device)?;
         return Ok(Trained {
             theta: qmdp(game),
             history: History::new(cfg.history_capacity(), cfg.abap.metric),
@@ -330,6 +355,12 @@ pub fn evaluate(
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<EvalStats> {
     let ev = &cfg.eval;
+    let sizes = crate::footprint::Sizes::new(game.map.cells, game.robots);
+    crate::footprint::evaluation(cfg, sizes, history.len(), matches!(device, Device::Gpu(_)))
+        .check(
+            &format!("evaluating {} trials", ev.trials),
+            cfg.memory_limit_bytes as u128,
+        )?;
     let delta = if method == Method::Qmdp {
         0.0
     } else {

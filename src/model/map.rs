@@ -230,6 +230,8 @@ impl Map {
     }
 
     pub fn parse(text: &str, file: &Path) -> Result<Map> {
+        // A byte-order mark some editors write is not part of the first keyword.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let err = |line: usize, col: usize, msg: String| Error::Parse {
             span: Span {
                 file: PathBuf::from(file),
@@ -387,7 +389,21 @@ impl Map {
                         ln,
                     ));
                 }
-                _ => at_lines.push((num(1, "a cell")?, int(2, "a column")?, int(3, "a row")?, ln)),
+                _ => {
+                    let (x, y) = (int(2, "a column")?, int(3, "a row")?);
+                    for (i, v) in [(2, x), (3, y)] {
+                        if v.unsigned_abs() > MAX_COORD as u32 {
+                            return Err(err(
+                                ln,
+                                words[i].0,
+                                format!(
+                                    "drawing position {v} is outside -{MAX_COORD}..={MAX_COORD}"
+                                ),
+                            ));
+                        }
+                    }
+                    at_lines.push((num(1, "a cell")?, x, y, ln))
+                }
             }
         }
         let (cells, cells_line) =
@@ -401,6 +417,13 @@ impl Map {
                         *ln,
                         1,
                         format!("cell {c} is outside the map (cells 0..{})", cells - 1),
+                    ));
+                }
+                if l.a == l.b && l.da == l.db {
+                    return Err(err(
+                        *ln,
+                        1,
+                        format!("the link joins cell {c} side {} to itself", DIRS[d]),
                     ));
                 }
                 if let Some(prev) = seen[c][d] {
@@ -498,11 +521,14 @@ impl Map {
 
     /// Drawing positions: those given by `at` lines, the rest laid out by walking the links
     /// (east is one column right, south one row down), moved to the nearest free spot on clashes.
+    /// Each cell is placed once; each part of the map not linked to the last starts to the right
+    /// of everything so far.
     pub fn layout(&self) -> Vec<(i32, i32)> {
         let mut pos: Vec<Option<(i32, i32)>> = self.at.clone();
         let mut used: std::collections::HashSet<(i32, i32)> =
             pos.iter().flatten().copied().collect();
         let step = [(0, -1), (1, 0), (0, 1), (-1, 0)];
+        let mut right = used.iter().map(|p| p.0).max().unwrap_or(-2);
         let mut next_origin = 0;
         for root in 0..self.cells {
             if pos[root].is_some() && root != 0 {
@@ -511,6 +537,7 @@ impl Map {
             if pos[root].is_none() {
                 let p = free_near(&used, (next_origin, 0));
                 used.insert(p);
+                right = right.max(p.0);
                 pos[root] = Some(p);
             }
             let mut queue = std::collections::VecDeque::from([root]);
@@ -522,16 +549,20 @@ impl Map {
                     {
                         let p = free_near(&used, (x + dx, y + dy));
                         used.insert(p);
+                        right = right.max(p.0);
                         pos[n] = Some(p);
                         queue.push_back(n);
                     }
                 }
             }
-            next_origin = used.iter().map(|p| p.0).max().unwrap_or(0) + 2;
+            next_origin = right + 2;
         }
         pos.into_iter().map(|p| p.unwrap()).collect()
     }
 }
+
+/// The largest drawing coordinate an `at` line may give.
+pub const MAX_COORD: i32 = 100_000;
 
 fn free_near(used: &std::collections::HashSet<(i32, i32)>, want: (i32, i32)) -> (i32, i32) {
     for r in 0i32.. {

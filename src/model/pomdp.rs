@@ -84,6 +84,7 @@ impl Pomdp {
     }
 
     pub fn parse(text: &str, file: &Path) -> Result<Pomdp> {
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         Parser::new(text, file).run()
     }
 }
@@ -156,6 +157,41 @@ const KEYWORDS: [&str; 9] = [
     "R",
 ];
 
+/// A declared list: a count (names are the indices) or the names, so that a count costs nothing
+/// until the tables' size has been checked.
+#[derive(Debug, Clone)]
+enum Names {
+    Count(usize),
+    List(Vec<String>),
+}
+
+impl Names {
+    fn len(&self) -> usize {
+        match self {
+            Names::Count(n) => *n,
+            Names::List(v) => v.len(),
+        }
+    }
+    fn position(&self, w: &str) -> Option<usize> {
+        match self {
+            Names::Count(_) => None,
+            Names::List(v) => v.iter().position(|n| n == w),
+        }
+    }
+    fn name(&self, i: usize) -> String {
+        match self {
+            Names::Count(_) => i.to_string(),
+            Names::List(v) => v[i].clone(),
+        }
+    }
+    fn into_vec(self) -> Vec<String> {
+        match self {
+            Names::Count(n) => (0..n).map(|i| i.to_string()).collect(),
+            Names::List(v) => v,
+        }
+    }
+}
+
 /// A reference to a state, action or observation: an index or `*`.
 type Pick = Option<usize>;
 
@@ -166,9 +202,9 @@ struct Parser<'a> {
     end_line: usize,
     discount: Option<f64>,
     values: Values,
-    states: Option<Vec<String>>,
-    actions: Option<Vec<String>>,
-    obs: Option<Vec<String>>,
+    states: Option<Names>,
+    actions: Option<Names>,
+    obs: Option<Names>,
     start: Option<Vec<f64>>,
     t: Vec<f64>,
     o: Vec<f64>,
@@ -345,7 +381,7 @@ impl<'a> Parser<'a> {
         self.finish()
     }
 
-    fn name_list(&mut self, key: &str) -> Result<Vec<String>> {
+    fn name_list(&mut self, key: &str) -> Result<Names> {
         if self.next_is_number() {
             let (line, col) = self.here();
             let v = self.number("a count")?;
@@ -356,16 +392,18 @@ impl<'a> Parser<'a> {
                     format!("the number of {key} must be a whole number from 1, not {v}"),
                 ));
             }
-            return Ok((0..v as usize).map(|i| i.to_string()).collect());
+            return Ok(Names::Count(v as usize));
         }
         let mut names: Vec<String> = Vec::new();
+        let first_line = self.here().0;
         while let Some(Tok::Word(w)) = self.peek() {
-            // A keyword followed by ':' starts the next line.
+            // A keyword ends the list where a section begins: followed by ':', or first on a
+            // later line (as in `start include: ...`).
             if KEYWORDS.contains(w)
-                && matches!(
+                && (matches!(
                     self.toks.get(self.pos + 1).map(|t| &t.tok),
                     Some(Tok::Colon)
-                )
+                ) || (self.here().0 > first_line && self.line_starts_here()))
             {
                 break;
             }
@@ -378,7 +416,27 @@ impl<'a> Parser<'a> {
         if names.is_empty() {
             return Err(self.err(format!("expected a count or a list of {key}")));
         }
-        Ok(names)
+        Ok(Names::List(names))
+    }
+
+    /// Some writers put a ':' before the probability of a `T:` or `O:` entry; Cassandra's
+    /// grammar has none there, and the message says so.
+    fn no_colon_before_probability(&self, what: &str) -> Result<()> {
+        if matches!(self.peek(), Some(Tok::Colon)) {
+            return Err(self.err(format!(
+                "non-standard '{what}:' entry: a ':' before the probability is not in Cassandra's grammar (write '{what}: a : x : y p')"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether the token at `pos` is the first of its line.
+    fn line_starts_here(&self) -> bool {
+        self.pos == 0
+            || self
+                .toks
+                .get(self.pos - 1)
+                .is_some_and(|t| t.line != self.toks[self.pos].line)
     }
 
     fn allocate_if_ready(&mut self, line: usize, col: usize) -> Result<()> {
@@ -444,7 +502,7 @@ impl<'a> Parser<'a> {
                 format!("{kind} used before its list is declared"),
             )
         })?;
-        if let Some(i) = names.iter().position(|n| n == w) {
+        if let Some(i) = names.position(w) {
             return Ok(Some(i));
         }
         if let Ok(i) = w.parse::<usize>() {
@@ -579,24 +637,32 @@ impl<'a> Parser<'a> {
         let (n, na) = (self.n_states(), self.n_actions());
         let a = self.pick("action", true)?;
         if !matches!(self.peek(), Some(Tok::Colon)) {
-            // T: a  followed by a matrix, 'uniform' or 'identity'.
-            let m: Vec<f64> = match self.peek() {
-                Some(Tok::Word("uniform")) => {
+            // T: a  followed by a matrix, 'uniform' or 'identity', written in place: a
+            // temporary n x n matrix would double the memory of a large model.
+            let form = match self.peek() {
+                Some(Tok::Word(w @ ("uniform" | "identity"))) => {
+                    let w = *w;
                     self.pos += 1;
-                    vec![1.0 / n as f64; n * n]
+                    w
                 }
-                Some(Tok::Word("identity")) => {
-                    self.pos += 1;
-                    (0..n * n)
-                        .map(|k| if k / n == k % n { 1.0 } else { 0.0 })
-                        .collect()
-                }
-                _ => self.prob_list(n * n, "transition matrix")?,
+                _ => "",
+            };
+            let m = if form.is_empty() {
+                self.prob_list(n * n, "transition matrix")?
+            } else {
+                Vec::new()
             };
             for a in Self::expand(a, na) {
                 for s in 0..n {
-                    self.t[(a * n + s) * n..(a * n + s + 1) * n]
-                        .copy_from_slice(&m[s * n..(s + 1) * n]);
+                    let row = &mut self.t[(a * n + s) * n..(a * n + s + 1) * n];
+                    match form {
+                        "uniform" => row.fill(1.0 / n as f64),
+                        "identity" => {
+                            row.fill(0.0);
+                            row[s] = 1.0;
+                        }
+                        _ => row.copy_from_slice(&m[s * n..(s + 1) * n]),
+                    }
                     self.mark_t(a, s, at);
                 }
             }
@@ -629,6 +695,7 @@ impl<'a> Parser<'a> {
         }
         self.colon()?;
         let s2 = self.pick("end state", true)?;
+        self.no_colon_before_probability("T")?;
         let p = self.prob("a probability")?;
         for a in Self::expand(a, na) {
             for s in Self::expand(s, n) {
@@ -663,20 +730,29 @@ impl<'a> Parser<'a> {
         let (n, na, no) = (self.n_states(), self.n_actions(), self.n_obs());
         let a = self.pick("action", true)?;
         if !matches!(self.peek(), Some(Tok::Colon)) {
-            let m: Vec<f64> = match self.peek() {
+            let uniform = match self.peek() {
                 Some(Tok::Word("uniform")) => {
                     self.pos += 1;
-                    vec![1.0 / no as f64; n * no]
+                    true
                 }
                 Some(Tok::Word(w @ ("identity" | "reset"))) => {
                     return Err(self.err(format!("'{w}' is not defined for an observation matrix")));
                 }
-                _ => self.prob_list(n * no, "observation matrix")?,
+                _ => false,
+            };
+            let m = if uniform {
+                Vec::new()
+            } else {
+                self.prob_list(n * no, "observation matrix")?
             };
             for a in Self::expand(a, na) {
                 for s2 in 0..n {
-                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no]
-                        .copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
+                    let row = &mut self.o[(a * n + s2) * no..(a * n + s2 + 1) * no];
+                    if uniform {
+                        row.fill(1.0 / no as f64);
+                    } else {
+                        row.copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
+                    }
                     self.mark_o(a, s2, at);
                 }
             }
@@ -705,6 +781,7 @@ impl<'a> Parser<'a> {
         }
         self.colon()?;
         let ob = self.pick("observation", true)?;
+        self.no_colon_before_probability("O")?;
         let p = self.prob("a probability")?;
         for a in Self::expand(a, na) {
             for s2 in Self::expand(s2, n) {
@@ -786,9 +863,9 @@ impl<'a> Parser<'a> {
                     col,
                     format!(
                         "{what} row (action {}, {} {}) sums to {sum}, not 1",
-                        actions[k / n],
+                        actions.name(k / n),
                         if what == "T" { "state" } else { "end state" },
-                        states[k % n]
+                        states.name(k % n)
                     ),
                 ));
             }
@@ -805,9 +882,9 @@ impl<'a> Parser<'a> {
                 .start
                 .clone()
                 .unwrap_or_else(|| vec![1.0 / n as f64; n]),
-            state_names: states,
-            action_names: actions,
-            obs_names: obs,
+            state_names: states.into_vec(),
+            action_names: actions.into_vec(),
+            obs_names: obs.into_vec(),
             t: self.t,
             o: self.o,
             rewards: self.rewards,

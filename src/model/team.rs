@@ -101,9 +101,10 @@ impl TeamGame {
         }
         if robots > map.robots.len() {
             return Err(Error::invalid(
-                origin,
+                "game.robots",
                 format!(
-                    "{robots} robots asked for, but the map defines {} ('robot' lines)",
+                    "{robots} robots asked for, but map '{}' defines {} ('robot' lines)",
+                    map.name,
                     map.robots.len()
                 ),
             ));

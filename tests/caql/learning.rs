@@ -324,3 +324,41 @@ fn a_huge_step_size_no_longer_diverges() {
         assert!(t.theta.iter().all(|v| v.is_finite()), "{m:?}");
     }
 }
+
+/// On the smallest shipped map, learning with thousands of environments keeps up with learning
+/// with a few, for the same transitions. Summing E updates from one theta overshot and broke
+/// down here (return about -116 at E = 2048 against 9.7 at E = 8).
+#[test]
+fn learning_at_large_e_keeps_up_with_small_e() {
+    let g = game_on(scenario::load_map("isr").unwrap(), 2, CAMERA);
+    let run = |envs: usize| {
+        let mut c = Config::default();
+        c.game.scenario = "isr".into();
+        c.learn.envs = envs;
+        c.learn.transitions = 200_000;
+        c.learn.log_every = 50_000;
+        c.eval.trials = 300;
+        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        let s = train::evaluate(
+            &c,
+            &g,
+            Method::Caql,
+            &t.theta,
+            &t.history,
+            t.transitions,
+            &Device::Cpu,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        (s.mean_return, s.success)
+    };
+    let (small, large) = (run(8), run(2048));
+    assert!(
+        large.0 >= small.0 - 1.0 && large.1 >= small.1 - 0.03,
+        "E = 2048 gave return {:.3}, success {:.3}; E = 8 gave {:.3}, {:.3}",
+        large.0,
+        large.1,
+        small.0,
+        small.1
+    );
+}

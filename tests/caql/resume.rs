@@ -286,9 +286,13 @@ fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
         let st = caql_cmd()
             .args(["train", "--resume"])
             .arg(&cut)
-            .status()
+            .output()
             .unwrap();
-        assert!(st.success());
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
     } else {
         // The signal came after the last step: the run finished normally.
         assert!(out.status.success(), "{msg}");
