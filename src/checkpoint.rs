@@ -140,6 +140,31 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Removes the temporary files that `write_atomic` calls of processes no longer running left
+/// in `dir` (after a `kill -9`, say).
+pub fn remove_stale_temps(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else {
+            continue;
+        };
+        // `.{file}.{pid}.{n}.tmp`
+        let mut parts = rest.rsplitn(3, '.');
+        let (Some(_n), Some(pid), Some(_file)) = (parts.next(), parts.next(), parts.next()) else {
+            continue;
+        };
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
 pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
     let bad = |msg: String| Error::invalid(origin.display().to_string(), msg);
     if bytes.len() < 28 || &bytes[..8] != MAGIC {

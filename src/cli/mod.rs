@@ -681,6 +681,7 @@ pub(crate) fn train_run(
     // Refused before the run folder is touched.
     train::check_footprint(cfg, &game, device)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    checkpoint::remove_stale_temps(dir);
     let ck_path = dir.join("checkpoint.bin");
     if cfg.learn.method == Method::Qmdp {
         let trained = train::train(cfg, &game, device, &mut |_, _| {})?;

@@ -238,3 +238,273 @@ fn oversize_inputs_exit_2_under_a_memory_cap() {
         );
     }
 }
+
+/// Every file in `dir` and below, for the leftover checks.
+fn files_in(dir: &std::path::Path) -> Vec<String> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(files_in(&p));
+        } else {
+            out.push(p.display().to_string());
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Messages for the input classes of the second pass: each one line, exit 2, the key or
+/// file named, and no panic.
+#[test]
+fn bad_input_second_pass_messages() {
+    let dir = scratch("messages");
+    let w = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.display().to_string()
+    };
+    let selfl = w(
+        "self.map",
+        "cells 2\nlink 0 E 0 E open\nrobot start 0 E goal 1\n",
+    );
+    let long = w(
+        "long.map",
+        &format!(
+            "cells 2\nlink 0 E 1 W open\nrobot start 0 E goal 1{}\n",
+            "9".repeat(100_000)
+        ),
+    );
+    let one = w(
+        "one.map",
+        "cells 2\nlink 0 E 1 W open\nrobot start 0 E goal 1\n",
+    );
+    let one_cfg = w("one.toml", &format!("[game]\nscenario = \"{one}\"\n"));
+    let empty_run = dir.join("emptyrun");
+    std::fs::create_dir_all(&empty_run).unwrap();
+    std::fs::write(empty_run.join("curve.csv"), "transitions,total_reward,successes,collisions,env_steps_per_s,delta,epsilon,tau,coordination,episodes\n").unwrap();
+    std::fs::write(
+        empty_run.join("run.json"),
+        "{\"scenario\":\"isr\",\"method\":\"caql\"}",
+    )
+    .unwrap();
+    let missing = dir.join("nowhere.map").display().to_string();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["show", &selfl], "to itself"),
+        (vec!["show", &long], "characters)"),
+        (vec!["show", &missing], "nowhere.map"),
+        (vec!["train", &one_cfg], "game.robots"),
+        (vec!["train", "--bogus"], "--bogus"),
+        (vec!["eval"], "<RUN>"),
+        (vec!["--threads", "100000", "show", "isr"], "--threads"),
+        (
+            vec!["train", "configs/isr.toml", "--set", "learn.transitions=0"],
+            "learn.transitions",
+        ),
+        (
+            vec!["train", "configs/isr.toml", "--set", "abap.m=0"],
+            "--set abap.m",
+        ),
+        (
+            vec!["plot", empty_run.to_str().unwrap(), "-o", "x.png"],
+            "no rows",
+        ),
+    ];
+    for (args, want) in cases {
+        let (code, _, err) = caql(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.len() < 400, "{args:?}: a short line: {}", err.len());
+        assert!(err.contains(want), "{args:?}: wants {want}: {err}");
+    }
+    assert!(!std::path::Path::new("x.png").exists());
+}
+
+/// Run folders stay consistent: a finished run is not overwritten without --force, overrides
+/// a resume cannot honour are refused with the key named, temporary files never stay, and a
+/// map given by path still works from another folder.
+#[test]
+fn run_folders_stay_consistent() {
+    let dir = scratch("folders");
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let base = [
+        "--quiet",
+        "--backend",
+        "cpu",
+        "train",
+        "configs/isr.toml",
+        "--set",
+        "learn.transitions=2000",
+    ];
+    let (code, _, err) = caql(&[&base[..], &["-o", r]].concat());
+    assert_eq!(code, 0, "{err}");
+    let before = std::fs::read(run.join("params.bin")).unwrap();
+    let (code, _, err) = caql(&[&base[..], &["--set", "learn.seed=5", "-o", r]].concat());
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(run.join("params.bin")).unwrap(), before);
+    let (code, _, err) =
+        caql(&[&base[..], &["--set", "learn.seed=5", "-o", r, "--force"]].concat());
+    assert_eq!(code, 0, "{err}");
+    assert_ne!(std::fs::read(run.join("params.bin")).unwrap(), before);
+    // An interrupted run: only overrides that change nothing saved are taken.
+    let cut = dir.join("cut");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_caql"))
+        .args(["--quiet", "--backend", "cpu", "train", "configs/isr.toml"])
+        .args([
+            "--set",
+            "learn.transitions=100000000",
+            "--set",
+            "learn.checkpoint_every=2000",
+        ])
+        .arg("-o")
+        .arg(&cut)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    while !cut.join("checkpoint.bin").exists() {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // SIGTERM ends with a checkpoint and the conventional 143.
+    std::process::Command::new("sh")
+        .args(["-c", &format!("kill -TERM {}", child.id())])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(143),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c = cut.to_str().unwrap();
+    for (set, key) in [
+        ("game.sensing=\"onboard\"", "--set game.sensing"),
+        ("abap.history=10", "--set abap.history"),
+        ("learn.envs=4", "--set learn.envs"),
+    ] {
+        let (code, _, err) = caql(&[
+            "--quiet",
+            "--backend",
+            "cpu",
+            "train",
+            "--resume",
+            c,
+            "--set",
+            set,
+        ]);
+        assert_eq!(code, 2, "{set}: {err}");
+        assert!(
+            err.contains(key) && err.trim().lines().count() == 1,
+            "{set}: {err}"
+        );
+    }
+    let config = std::fs::read_to_string(cut.join("config.toml")).unwrap();
+    assert!(
+        !config.contains("onboard") && config.contains("history = 20000"),
+        "{config}"
+    );
+    let leftovers: Vec<String> = files_in(&dir)
+        .into_iter()
+        .filter(|f| f.ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    // A map by path, evaluated from another folder.
+    let map = dir.join("isr-copy.map");
+    std::fs::copy("configs/maps/isr.map", &map).unwrap();
+    let cfg = dir.join("copy.toml");
+    std::fs::write(
+        &cfg,
+        "[game]\nscenario = \"isr-copy.map\"\n[learn]\ntransitions = 2000\n",
+    )
+    .unwrap();
+    let by_path = dir.join("bypath");
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_caql"))
+        .current_dir(&dir)
+        .args([
+            "--quiet",
+            "--backend",
+            "cpu",
+            "train",
+            "copy.toml",
+            "-o",
+            "bypath",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let (code, _, err) = caql(&[
+        "--quiet",
+        "--backend",
+        "cpu",
+        "eval",
+        by_path.to_str().unwrap(),
+        "--set",
+        "eval.trials=5",
+    ]);
+    assert_eq!(code, 0, "{err}");
+}
+
+/// The atomic writer touches nothing but its target: no `.tmp` sibling is renamed over it,
+/// none is left when the target is a folder, and the error names the user's path.
+#[test]
+fn writes_touch_only_their_target() {
+    let dir = scratch("writes");
+    let target = dir.join("user");
+    std::fs::write(dir.join("user.tmp"), "mine").unwrap();
+    let folder = dir.join("afolder");
+    std::fs::create_dir_all(&folder).unwrap();
+    let sweep_out = dir.join("sweepout");
+    let (code, _, err) = caql(&[
+        "--quiet",
+        "sweep",
+        "--scenarios",
+        "isr",
+        "--set",
+        "foo=1",
+        "-o",
+        sweep_out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        !sweep_out.exists(),
+        "sweep with a bad --set wrote {}",
+        sweep_out.display()
+    );
+    let bench = |out: &std::path::Path| {
+        caql(&[
+            "--quiet",
+            "--backend",
+            "cpu",
+            "bench",
+            "--scenarios",
+            "isr",
+            "--envs",
+            "1",
+            "--seconds",
+            "0.01",
+            "-o",
+            out.to_str().unwrap(),
+        ])
+    };
+    let (code, _, err) = bench(&target);
+    assert_eq!(code, 0, "{err}");
+    assert!(std::fs::read_to_string(&target).unwrap().contains("rows"));
+    let (code, _, err) = bench(&folder);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("afolder") && !err.contains(".tmp"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("user.tmp")).unwrap(),
+        "mine"
+    );
+    assert!(
+        files_in(&dir).iter().all(|f| !f.contains("afolder.")),
+        "{:?}",
+        files_in(&dir)
+    );
+}

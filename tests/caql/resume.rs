@@ -460,3 +460,42 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
         );
     }
 }
+
+/// Ctrl-C in the first second, while the relaxed start is still being computed, still ends
+/// in a checkpoint that `--resume` goes on from; so does a QMDP run, which learns nothing.
+#[test]
+fn an_early_ctrl_c_still_writes_a_checkpoint() {
+    let dir = scratch("early");
+    let cut = dir.join("cut");
+    let child = caql_cmd()
+        .args(["train", "configs/cmu.toml", "-o"])
+        .arg(&cut)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", child.id())])
+        .status()
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(cut.join("checkpoint.bin").exists() && cut.join("config.toml").exists());
+    let st = caql_cmd()
+        .args(["train", "--resume"])
+        .arg(&cut)
+        .args(["--set", "learn.transitions=64"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert!(cut.join("params.bin").exists() && !cut.join("checkpoint.bin").exists());
+}
