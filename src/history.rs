@@ -332,6 +332,22 @@ impl History {
             let s = slot as usize;
             w.cand.push((qn + self.norms[s] - 2.0 * w.shared[s], slot));
         }
+        // When m plays that share a state with q are already nearer than any play that shares
+        // none could be (at least |q| + the smallest |p|), the others need no visit: in a
+        // crowded region of the belief space that skips a scan of nearly the whole history.
+        let nearest_apart = qn
+            + self
+                .by_norm
+                .first()
+                .map_or(0.0, |e| self.norms[e.2 as usize]);
+        if w.cand.len() >= m {
+            w.values.clear();
+            w.values.extend(w.cand.iter().map(|c| c.0));
+            let mth = *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1;
+            if mth + MARGIN < nearest_apart - MARGIN {
+                return self.finish_nearest(q, m, mth + MARGIN, w);
+            }
+        }
         // Plays sharing no state with q, nearest first: the m first of them bound the answer.
         let mut apart = self
             .by_norm
@@ -347,6 +363,11 @@ impl History {
             f64::INFINITY
         } + MARGIN;
         w.cand.extend(apart.take_while(|c| c.0 <= bound));
+        self.finish_nearest(q, m, bound, w)
+    }
+
+    /// The candidates within `bound`, measured in full, nearest first; clears the work space.
+    fn finish_nearest(&self, q: &BeliefKey, m: usize, bound: f64, w: &mut Scratch) -> Vec<Near> {
         let mut out: Vec<Near> = w
             .cand
             .iter()

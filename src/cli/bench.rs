@@ -202,8 +202,10 @@ fn train_step(
     let mut history = History::new(cfg.history_capacity(), cfg.abap.metric);
     let done = vec![false; e];
     let mut rewards = vec![0.0; e];
-    // Enough steps to fill the history, within a tenth of the measured time.
-    let warm = cfg.history_capacity().div_ceil(e).clamp(2, 200) as u64;
+    // Warm up until the environments have left their common start (episodes of different
+    // lengths desynchronise them, as in a long run) and the history is full: up to 200 steps,
+    // within the measured time again.
+    let warm = (cfg.history_capacity().div_ceil(e) as u64).max(200);
     let warm_until = Instant::now();
     let mut t = 0u64;
     let mut step = || {
@@ -222,7 +224,7 @@ fn train_step(
     };
     for i in 0..warm {
         step()?;
-        if i >= 2 && warm_until.elapsed().as_secs_f64() > seconds / 10.0 {
+        if i >= 2 && warm_until.elapsed().as_secs_f64() > seconds {
             break;
         }
     }
