@@ -2,8 +2,9 @@
 //! backend's belief + Q step on MIT, the nearest-play search over a full history, and (with
 //! an adapter) the GPU backend's belief + Q step.
 
-use caql::backend::{Device, StepSize, UpdateForm, mask_words};
-use caql::history::{BeliefKey, History, Metric, Play};
+use caql::abap::history::{BeliefKey, History, Metric, Play};
+use caql::backend::device::Device;
+use caql::backend::{StepSize, UpdateForm, mask_words};
 use caql::model::team::{Sensing, TeamGame};
 use caql::rng::Stream;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
@@ -65,7 +66,7 @@ fn cpu(c: &mut Criterion) {
 }
 
 fn gpu(c: &mut Criterion) {
-    match caql::gpu::Gpu::open(false) {
+    match caql::backend::gpu::Gpu::open(false) {
         Ok(Some(g)) => belief_q(c, &Device::Gpu(Arc::new(g)), "gpu"),
         _ => eprintln!("no GPU adapter: GPU benches skipped"),
     }

@@ -2,9 +2,9 @@
 //! them. Unknown keys and wrong types are refused with the key and the file named, and every
 //! value is range-checked before any work starts.
 
+use crate::abap::bap::Uninformed;
+use crate::abap::history::Metric;
 use crate::error::{Error, Result};
-use crate::history::Metric;
-use crate::learn::bap::Uninformed;
 use crate::model::team::SensingKind;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -409,7 +409,7 @@ impl Config {
         if self.abap.m == 0 {
             return bad("abap.m", "must be at least 1".into());
         }
-        if let Err(msg) = crate::learn::bap::check_k(self.abap.k, self.abap.m, self.game.robots) {
+        if let Err(msg) = crate::abap::bap::check_k(self.abap.k, self.abap.m, self.game.robots) {
             return bad("abap.k with abap.m with game.robots", msg);
         }
         Ok(())

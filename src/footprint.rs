@@ -8,10 +8,10 @@
 //! the whole joint space (it spreads that far). The
 //! integration tests compare the total with the peak memory `caql train --json` reports.
 
+use crate::abap::history::{KEY_LEN, Play};
+use crate::checkpoint::state::CurveRow;
 use crate::config::{Config, Init, Method};
 use crate::error::{Error, Result};
-use crate::history::{KEY_LEN, Play};
-use crate::learn::run::StepTotals;
 use crate::model::navigation::Moves;
 
 /// Entries a sparse belief is counted at (capped by the joint space).
@@ -93,7 +93,7 @@ fn per_env(cfg: &Config, s: Sizes, gpu: bool) -> u128 {
     let u = s.joint_actions;
     let rng = 160 * (1 + s.robots as u128);
     let near = 2 * cfg.abap.m as u128 * 16;
-    let vectors = 2 * u * 4 + u.div_ceil(32) * 4 + size::<crate::history::BeliefKey>() + 96;
+    let vectors = 2 * u * 4 + u.div_ceil(32) * 4 + size::<crate::abap::history::BeliefKey>() + 96;
     let belief = if gpu {
         // Two dense f32 beliefs on the device, and a readback when checkpointing.
         3 * s.joint_states * 4
@@ -144,7 +144,7 @@ pub fn training(cfg: &Config, s: Sizes, gpu: bool) -> Footprint {
     }
     let rows = (cfg.learn.transitions / cfg.learn.log_every.max(1)) as u128 + 2;
     f.parts
-        .push(("the learning curve", rows * (size::<StepTotals>() + 200)));
+        .push(("the learning curve", rows * (size::<CurveRow>() + 200)));
     f
 }
 

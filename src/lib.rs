@@ -1,16 +1,16 @@
 //! caql: coordinated approximate Q-learning for teams of robots navigating under partial
 //! observability (Melo & Ribeiro, ICRA 2008), with batched belief tracking.
 
+pub mod abap;
 pub mod backend;
 pub mod belief;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod footprint;
-pub mod gpu;
-pub mod history;
 pub mod kernels;
 pub mod learn;
 pub mod model;
+pub mod planning;
 pub mod rng;
 pub mod scenario;

@@ -5,11 +5,12 @@
 
 use super::{Cli, bar, device, game_of};
 use anyhow::Result;
-use caql::backend::{Backend, Device, UpdateForm, mask_words};
+use caql::abap::history::{BeliefKey, History};
+use caql::backend::device::Device;
+use caql::backend::gpu::{self, Gpu, harness};
+use caql::backend::{Backend, UpdateForm, mask_words};
 use caql::config::{Config, Method};
 use caql::error::Error;
-use caql::gpu::{self, Gpu, harness};
-use caql::history::{BeliefKey, History};
 use caql::kernels::layout::{KEY_LEN, KeyEntry, Params, Tables};
 use caql::learn::run::Envs;
 use caql::model::team::TeamGame;

@@ -9,12 +9,14 @@ mod show;
 mod sweep;
 
 use anyhow::{Context, Result, bail};
-use caql::backend::{Backend, Device};
+use caql::backend::Backend;
+use caql::backend::device::{BackendChoice, Device};
 use caql::belief::exact;
 use caql::checkpoint;
 use caql::config::{Config, Method};
 use caql::error::Error;
-use caql::learn::train::{self, EvalStats};
+use caql::learn::eval::EvalStats;
+use caql::learn::train;
 use caql::model::navigation::ACTION_NAMES;
 use caql::model::team::{Sensing, SensingKind, TeamGame, belief_bytes};
 use caql::model::{import, navigation, pomdp::Pomdp};
@@ -482,7 +484,7 @@ fn simulate(
         }
     };
     let game = Arc::new(TeamGame::new(map, robots, sensing, 0.95, 8 << 30)?);
-    let mut backend = caql::belief::sparse::CpuBackend::new(game.clone(), 1);
+    let mut backend = caql::backend::cpu::CpuBackend::new(game.clone(), 1);
     let mut env = Stream::for_env(seed, 0);
     let mut pick = Stream::for_agent(seed, 0, 0);
     let mut x = game.start_state();
@@ -793,9 +795,9 @@ pub(crate) fn train_run(
 fn header_of(
     cfg: &Config,
     game: &TeamGame,
-    history: &caql::history::History,
+    history: &caql::abap::history::History,
     transitions: u64,
-    resume: Option<train::Snapshot>,
+    resume: Option<caql::checkpoint::state::Snapshot>,
 ) -> checkpoint::Header {
     checkpoint::Header {
         scenario: cfg.game.scenario.clone(),
@@ -811,7 +813,7 @@ fn header_of(
     }
 }
 
-fn write_curve(dir: &Path, curve: &[train::CurveRow]) -> Result<()> {
+fn write_curve(dir: &Path, curve: &[caql::checkpoint::state::CurveRow]) -> Result<()> {
     let mut csv = csv::Writer::from_writer(Vec::new());
     let mut jsonl = String::new();
     for r in curve {
@@ -853,7 +855,7 @@ pub(crate) fn eval_stats(
     game: &Arc<TeamGame>,
     method: Method,
     theta: &[f32],
-    history: &caql::history::History,
+    history: &caql::abap::history::History,
     t: u64,
 ) -> Result<EvalStats> {
     let pb = bar(
@@ -862,9 +864,10 @@ pub(crate) fn eval_stats(
         &format!("eval {}", method.name()),
     );
     let device = device(cli)?;
-    let s = train::evaluate(cfg, game, method, theta, history, t, device, &mut |d, _| {
-        pb.set_position(d)
-    })?;
+    let s =
+        caql::learn::eval::evaluate(cfg, game, method, theta, history, t, device, &mut |d, _| {
+            pb.set_position(d)
+        })?;
     pb.finish_and_clear();
     Ok(s)
 }
@@ -874,7 +877,7 @@ pub(crate) fn device(cli: &Cli) -> Result<&Device> {
     if let Some(d) = cli.device.get() {
         return Ok(d);
     }
-    let choice = caql::gpu::BackendChoice::parse(&cli.backend).expect("clap checked it");
+    let choice = BackendChoice::parse(&cli.backend).expect("clap checked it");
     let d = Device::open(choice)?;
     if !cli.quiet && !cli.json {
         eprintln!("backend: {}", d.describe());

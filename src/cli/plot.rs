@@ -3,8 +3,8 @@
 
 use super::Cli;
 use anyhow::{Context, Result};
+use caql::checkpoint::state::CurveRow;
 use caql::error::Error;
-use caql::learn::train::CurveRow;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

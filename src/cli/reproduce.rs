@@ -4,7 +4,7 @@
 use super::plot::{Series, draw_both};
 use super::{Cli, bar_forced, device, eval_stats, game_of, train_run};
 use anyhow::Result;
-use caql::backend::Device;
+use caql::backend::device::Device;
 use caql::config::{Config, Method};
 use caql::error::Error;
 use caql::scenario;
@@ -28,13 +28,13 @@ struct Job {
 }
 
 struct Done {
-    stats: caql::learn::train::EvalStats,
+    stats: caql::learn::eval::EvalStats,
     /// CAQL's run only: No-Coord's and Central's rules on CAQL's own theta and D_t, which
     /// separate what ABAP's coordination is worth from what learning produced.
-    same_theta: Vec<(Method, caql::learn::train::EvalStats)>,
+    same_theta: Vec<(Method, caql::learn::eval::EvalStats)>,
     transitions: u64,
     train_s: f64,
-    curve: Vec<caql::learn::train::CurveRow>,
+    curve: Vec<caql::checkpoint::state::CurveRow>,
 }
 
 pub fn reproduce(

@@ -38,7 +38,7 @@ pub fn initial_theta(learn: &LearnConfig, game: &TeamGame) -> Option<Vec<f32>> {
 /// The relaxed table, theta-shaped (joint state major). Joint states with two robots in one
 /// cell, which no belief ever weighs, get 0.
 pub fn relaxed_theta(game: &TeamGame) -> Vec<f32> {
-    let mut theta = super::train::value_iteration(game, false);
+    let mut theta = crate::planning::value_iteration(game, false);
     let na = game.joint_actions;
     for (x, row) in theta.chunks_mut(na).enumerate() {
         let t = game.decode(x);

@@ -1,7 +1,7 @@
 //! CAQL: approximate Q-learning on the common belief with ABAP coordination, the baselines,
 //! and the paper's evaluation protocol.
 
-pub mod bap;
+pub mod eval;
 pub mod init;
 pub mod policy;
 pub mod run;

@@ -1,7 +1,7 @@
 //! Turning one environment's Q-values into a joint action: the virtual game D_t, Boltzmann
 //! exploration, ABAP (CAQL) and the baselines' rules. Every agent draws from its own stream.
 
-use super::bap::{self, Decision, JointSpace};
+use crate::abap::bap::{self, Decision, JointSpace};
 use crate::config::Method;
 use crate::rng::Stream;
 

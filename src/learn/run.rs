@@ -1,11 +1,11 @@
 //! E team environments stepped together: action selection, the true dynamics, the belief
 //! backend and (when learning) the summed approximate Q-learning update of SPEC section 4.
 
-use super::bap::JointSpace;
 use super::policy::{self, Shared};
+use crate::abap::bap::JointSpace;
+use crate::abap::history::{BeliefKey, History, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, Method};
-use crate::history::{BeliefKey, History, Play, Scratch};
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
@@ -16,8 +16,8 @@ use std::sync::Arc;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 struct KeyBits {
     len: u8,
-    idx: [u32; crate::history::KEY_LEN],
-    p: [u32; crate::history::KEY_LEN],
+    idx: [u32; crate::abap::history::KEY_LEN],
+    p: [u32; crate::abap::history::KEY_LEN],
 }
 
 impl KeyBits {

@@ -3,7 +3,7 @@
 //! `CAQL_REQUIRE_GPU=1` (set by `.ci/run`, which installs lavapipe) makes that a failure.
 use super::*;
 use bytemuck::cast_slice;
-use caql::gpu::{self, Gpu, KernelSpec, harness};
+use caql::backend::gpu::{self, Gpu, KernelSpec, harness};
 use caql::kernels::layout::{KEY_LEN, KeyEntry, Params, Tables};
 use caql::kernels::{
     belief_key, belief_normalise, belief_predict, belief_reset, q_values, theta_update,
@@ -526,7 +526,8 @@ fn gpu_backend_steps_like_the_cpu_backend() {
         (game(3, CAMERA), 5, visits),
     ] {
         let mut cpu = CpuBackend::new(g.clone(), e);
-        let mut dev = caql::gpu::backend::GpuBackend::new(gpu.clone(), g.clone(), e).unwrap();
+        let mut dev =
+            caql::backend::gpu::backend::GpuBackend::new(gpu.clone(), g.clone(), e).unwrap();
         let (want, want_keys) = drive(&mut cpu, &g, 15, 9, UpdateForm::SemiGradient, step);
         let (got, got_keys) = drive(&mut dev, &g, 15, 9, UpdateForm::SemiGradient, step);
         close(
@@ -569,9 +570,13 @@ fn a_gpu_backend_split_into_chunks_steps_like_the_cpu_backend() {
     for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
         for step in [StepSize::Schedule { alpha: 0.1 }, visits] {
             let mut cpu = CpuBackend::new(g.clone(), 37);
-            let mut dev =
-                caql::gpu::backend::GpuBackend::with_chunk_limit(gpu.clone(), g.clone(), 37, 8)
-                    .unwrap();
+            let mut dev = caql::backend::gpu::backend::GpuBackend::with_chunk_limit(
+                gpu.clone(),
+                g.clone(),
+                37,
+                8,
+            )
+            .unwrap();
             assert!(dev.describe().contains("5 chunks"), "{}", dev.describe());
             let (want, _) = drive(&mut cpu, &g, 12, 4, form, step);
             let (got, _) = drive(&mut dev, &g, 12, 4, form, step);

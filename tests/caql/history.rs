@@ -1,7 +1,7 @@
 use super::*;
 
 fn random_key(rng: &mut Stream, states: u32) -> BeliefKey {
-    let len = 1 + rng.below(caql::history::KEY_LEN);
+    let len = 1 + rng.below(caql::abap::history::KEY_LEN);
     let mut pairs: Vec<(u32, f32)> = Vec::new();
     while pairs.len() < len {
         let x = rng.below(states as usize) as u32;

@@ -60,7 +60,7 @@ fn every_method_trains_and_evaluates() {
         let c = cfg(m);
         let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
         assert!(t.theta.iter().all(|v| v.is_finite()));
-        let s = train::evaluate(
+        let s = caql::learn::eval::evaluate(
             &c,
             &g,
             m,
@@ -122,9 +122,9 @@ fn argmax_everywhere(g: &TeamGame, u: usize) -> Vec<f32> {
 }
 
 /// The protocol's evaluation of `theta` under `method`'s rule, with an empty history.
-fn evaluate_rule(g: &Arc<TeamGame>, method: Method, theta: &[f32]) -> train::EvalStats {
+fn evaluate_rule(g: &Arc<TeamGame>, method: Method, theta: &[f32]) -> caql::learn::eval::EvalStats {
     let h = History::new(1, Metric::L2);
-    train::evaluate(
+    caql::learn::eval::evaluate(
         &cfg(method),
         g,
         method,
@@ -178,7 +178,7 @@ fn evaluation_counts_the_failed_trials_that_stall() {
         (0.0, 1.0),
         "{stuck:?}"
     );
-    let s = evaluate_rule(&g, Method::Qmdp, &train::qmdp(&g));
+    let s = evaluate_rule(&g, Method::Qmdp, &caql::planning::qmdp(&g));
     assert!(
         s.stalled_failures <= 1.0 - s.success && s.stalled_failures < 0.05,
         "{s:?}"
@@ -188,7 +188,7 @@ fn evaluation_counts_the_failed_trials_that_stall() {
 #[test]
 fn qmdp_reaches_the_goal_on_a_small_map() {
     let g = game(2, CAMERA);
-    let s = evaluate_rule(&g, Method::Qmdp, &train::qmdp(&g));
+    let s = evaluate_rule(&g, Method::Qmdp, &caql::planning::qmdp(&g));
     assert!(s.success >= 0.9, "QMDP success {}", s.success);
 }
 
@@ -197,7 +197,7 @@ fn the_relaxed_start_bounds_the_team_optimum_from_above() {
     // Optimism is what keeps exploration going; a table below Q* anywhere would be a bug.
     for robots in [1, 2] {
         let g = game(robots, CAMERA);
-        let q = train::qmdp(&g);
+        let q = caql::planning::qmdp(&g);
         let na = g.joint_actions;
         let tables = [
             ("relaxed", caql::learn::init::relaxed_theta(&g)),
@@ -339,7 +339,7 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         c.learn.log_every = 50_000;
         c.eval.trials = 300;
         let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
-        let s = train::evaluate(
+        let s = caql::learn::eval::evaluate(
             &c,
             &g,
             Method::Caql,

@@ -2,11 +2,13 @@
 //! them through `CAQL_BENCHMARKS` (set by `.ci/run`); elsewhere they print that they were
 //! skipped, unless `CAQL_REQUIRE_BENCHMARKS=1`, which makes a missing folder a failure.
 
-use caql::backend::{Backend, Device, StepSize, UpdateForm};
-use caql::belief::{exact, sparse::CpuBackend};
+use caql::abap::bap::{self, Decision, JointSpace, Uninformed};
+use caql::abap::history::{BeliefKey, History, Metric, Play};
+use caql::backend::cpu::CpuBackend;
+use caql::backend::device::Device;
+use caql::backend::{Backend, StepSize, UpdateForm};
+use caql::belief::exact;
 use caql::config::Config;
-use caql::history::{BeliefKey, History, Metric, Play};
-use caql::learn::bap::{self, Decision, JointSpace, Uninformed};
 use caql::model::map::Map;
 use caql::model::navigation;
 use caql::model::pomdp::Pomdp;

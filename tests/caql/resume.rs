@@ -1,8 +1,9 @@
 //! Checkpoints: an interrupted and resumed run ends bit-identical to an uninterrupted one, and
 //! a process killed while writing one leaves the previous one loadable.
 use super::*;
+use caql::checkpoint::state::CurveRow;
 use caql::config::{AlphaBy, Method};
-use caql::learn::train::{self, CurveRow, Trainer};
+use caql::learn::train::{self, Trainer};
 use std::process::Command;
 
 fn learning_columns(c: &[CurveRow]) -> Vec<(u64, u64, u64, u64, u64)> {

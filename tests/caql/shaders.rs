@@ -1,7 +1,7 @@
-use caql::gpu::{ALL_KERNELS, Access};
+use caql::backend::gpu::{ALL_KERNELS, Access};
 use caql::kernels::layout::{KeyEntry, Params, Pred};
 
-fn module(spec: &caql::gpu::KernelSpec) -> (naga::Module, naga::valid::ModuleInfo) {
+fn module(spec: &caql::backend::gpu::KernelSpec) -> (naga::Module, naga::valid::ModuleInfo) {
     let src = spec.wgsl();
     let m = naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| {
         panic!("{}: {}", spec.name, e.emit_to_string(&src));
@@ -64,7 +64,7 @@ fn every_kernel_validates_and_its_bindings_match_the_rust_table() {
 
 #[test]
 fn wgsl_structs_have_the_size_of_their_rust_mirrors() {
-    let (m, _) = module(&caql::gpu::BELIEF_PREDICT);
+    let (m, _) = module(&caql::backend::gpu::BELIEF_PREDICT);
     let mut layouter = naga::proc::Layouter::default();
     layouter.update(m.to_ctx()).unwrap();
     let size_of = |name: &str| {

@@ -7,8 +7,10 @@
 //! length u8, 16 indices u32, 16 probabilities f32, action u32, time u64), then an FNV-1a 64
 //! checksum of everything before it.
 
+pub mod state;
+
+use crate::abap::history::{BeliefKey, History, KEY_LEN, Metric, Play};
 use crate::error::{Error, Result};
-use crate::history::{BeliefKey, History, KEY_LEN, Metric, Play};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::Path;
@@ -30,7 +32,7 @@ pub struct Header {
     /// Present in a mid-run checkpoint: what `caql train --resume` needs besides theta and
     /// the history.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub resume: Option<crate::learn::train::Snapshot>,
+    pub resume: Option<state::Snapshot>,
     /// Whether the per-entry visit counts (`learn.alpha_by = "visits"`) follow theta; a
     /// mid-run checkpoint of such a run holds them.
     #[serde(default)]
@@ -294,10 +296,7 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
 
 /// A resume state that fits its header: one entry per environment everywhere, beliefs that
 /// are distributions over the game's joint states, and counts that agree with each other.
-fn check_snapshot(
-    h: &Header,
-    s: &crate::learn::train::Snapshot,
-) -> std::result::Result<(), String> {
+fn check_snapshot(h: &Header, s: &state::Snapshot) -> std::result::Result<(), String> {
     let e = s.states.len();
     if e == 0 {
         return Err("its resume state holds no environments".into());

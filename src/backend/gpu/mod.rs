@@ -49,7 +49,7 @@ use Access::{Read as R, ReadWrite as W, Uniform as U};
 
 pub const BELIEF_PREDICT: KernelSpec = KernelSpec {
     name: "belief_predict",
-    source: include_str!("../../shaders/belief_predict.wgsl"),
+    source: include_str!("../../../shaders/belief_predict.wgsl"),
     dynamics: true,
     entry_points: &["main"],
     bindings: &[U, R, R, R, R, R, R, R, R, W, W],
@@ -57,7 +57,7 @@ pub const BELIEF_PREDICT: KernelSpec = KernelSpec {
 };
 pub const BELIEF_NORMALISE: KernelSpec = KernelSpec {
     name: "belief_normalise",
-    source: include_str!("../../shaders/belief_normalise.wgsl"),
+    source: include_str!("../../../shaders/belief_normalise.wgsl"),
     dynamics: true,
     entry_points: &["main"],
     bindings: &[U, R, R, R, R, R, R, R, R, W, R, W],
@@ -65,7 +65,7 @@ pub const BELIEF_NORMALISE: KernelSpec = KernelSpec {
 };
 pub const Q_VALUES: KernelSpec = KernelSpec {
     name: "q_values",
-    source: include_str!("../../shaders/q_values.wgsl"),
+    source: include_str!("../../../shaders/q_values.wgsl"),
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, R, W],
@@ -73,7 +73,7 @@ pub const Q_VALUES: KernelSpec = KernelSpec {
 };
 pub const VIRTUAL_GAME: KernelSpec = KernelSpec {
     name: "virtual_game",
-    source: include_str!("../../shaders/virtual_game.wgsl"),
+    source: include_str!("../../../shaders/virtual_game.wgsl"),
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, W],
@@ -81,7 +81,7 @@ pub const VIRTUAL_GAME: KernelSpec = KernelSpec {
 };
 pub const BELIEF_KEY: KernelSpec = KernelSpec {
     name: "belief_key",
-    source: include_str!("../../shaders/belief_key.wgsl"),
+    source: include_str!("../../../shaders/belief_key.wgsl"),
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, W],
@@ -89,7 +89,7 @@ pub const BELIEF_KEY: KernelSpec = KernelSpec {
 };
 pub const BELIEF_RESET: KernelSpec = KernelSpec {
     name: "belief_reset",
-    source: include_str!("../../shaders/belief_reset.wgsl"),
+    source: include_str!("../../../shaders/belief_reset.wgsl"),
     dynamics: false,
     entry_points: &["main"],
     bindings: &[U, R, R, W],
@@ -97,7 +97,7 @@ pub const BELIEF_RESET: KernelSpec = KernelSpec {
 };
 pub const THETA_UPDATE: KernelSpec = KernelSpec {
     name: "theta_update",
-    source: include_str!("../../shaders/theta_update.wgsl"),
+    source: include_str!("../../../shaders/theta_update.wgsl"),
     dynamics: false,
     entry_points: &["accumulate", "apply"],
     bindings: &[U, R, R, R, R, W, W, W, W],
@@ -118,34 +118,12 @@ impl KernelSpec {
     /// The complete WGSL the device compiles.
     pub fn wgsl(&self) -> String {
         let mut s = wgsl_constants();
-        s.push_str(include_str!("../../shaders/common.wgsl"));
+        s.push_str(include_str!("../../../shaders/common.wgsl"));
         if self.dynamics {
-            s.push_str(include_str!("../../shaders/dynamics.wgsl"));
+            s.push_str(include_str!("../../../shaders/dynamics.wgsl"));
         }
         s.push_str(self.source);
         s
-    }
-}
-
-/// Which backend to run on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum BackendChoice {
-    /// The GPU when a hardware adapter exists, else the CPU.
-    Auto,
-    /// Any adapter, software ones (lavapipe) included; an error without one.
-    Gpu,
-    Cpu,
-}
-
-impl BackendChoice {
-    pub fn parse(s: &str) -> Option<BackendChoice> {
-        match s {
-            "auto" => Some(BackendChoice::Auto),
-            "gpu" => Some(BackendChoice::Gpu),
-            "cpu" => Some(BackendChoice::Cpu),
-            _ => None,
-        }
     }
 }
 

@@ -14,10 +14,10 @@ use super::{
     Access, BELIEF_KEY, BELIEF_NORMALISE, BELIEF_PREDICT, BELIEF_RESET, Gpu, KernelSpec, Q_VALUES,
     THETA_UPDATE, VIRTUAL_GAME,
 };
+use crate::abap::history::BeliefKey;
 use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::belief::sparse::SparseBelief;
 use crate::error::{Error, Result};
-use crate::history::BeliefKey;
 use crate::kernels::layout::{KEY_LEN, KeyEntry, NONE, Params, Tables};
 use crate::model::team::TeamGame;
 use std::sync::Arc;

@@ -7,11 +7,16 @@
 //! beliefs before the filter; `reset` returns environments to the initial belief. A backend
 //! may defer `learn` and `reset` to its next call, so long as every answer reflects them.
 //! Beliefs never leave the backend: what crosses per step is O(E * (joint actions + key)).
-//! The CPU backend (`belief::sparse`) is the reference; the GPU backend (`gpu::backend`) must
-//! agree with it within a stated tolerance.
+//! The CPU backend (`cpu`) is the reference; the GPU backend (`gpu`) must agree with it within
+//! a stated tolerance. `device` is the one module that names both: it picks where backends
+//! are made. This module names neither.
 
+pub mod cpu;
+pub mod device;
+pub mod gpu;
+
+use crate::abap::history::BeliefKey;
 use crate::belief::sparse::SparseBelief;
-use crate::history::BeliefKey;
 
 /// How one step's parameter update is formed (SPEC section 4, step 6).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,56 +133,4 @@ pub trait Backend: Send {
     fn load_beliefs(&mut self, beliefs: &[SparseBelief]);
     /// The belief of one environment as (joint state, probability) pairs, for inspection.
     fn belief(&mut self, env: usize) -> Vec<(usize, f64)>;
-}
-
-/// Where backends are made: the CPU, or one opened GPU device shared by every backend.
-#[derive(Clone)]
-pub enum Device {
-    Cpu,
-    Gpu(std::sync::Arc<crate::gpu::Gpu>),
-}
-
-impl Device {
-    /// Resolves `--backend`: `auto` takes a hardware adapter when there is one, else the CPU.
-    pub fn open(choice: crate::gpu::BackendChoice) -> crate::error::Result<Device> {
-        use crate::gpu::{BackendChoice, Gpu};
-        Ok(match choice {
-            BackendChoice::Cpu => Device::Cpu,
-            BackendChoice::Auto => match Gpu::open(true)? {
-                Some(g) => Device::Gpu(std::sync::Arc::new(g)),
-                None => Device::Cpu,
-            },
-            BackendChoice::Gpu => match Gpu::open(false)? {
-                Some(g) => Device::Gpu(std::sync::Arc::new(g)),
-                None => {
-                    return Err(crate::error::Error::invalid(
-                        "--backend",
-                        "gpu: no GPU adapter found (try --backend cpu or auto)",
-                    ));
-                }
-            },
-        })
-    }
-
-    pub fn describe(&self) -> String {
-        match self {
-            Device::Cpu => crate::belief::sparse::CpuBackend::description(),
-            Device::Gpu(g) => format!("gpu: {}", g.describe()),
-        }
-    }
-
-    pub fn backend(
-        &self,
-        game: &std::sync::Arc<crate::model::team::TeamGame>,
-        envs: usize,
-    ) -> crate::error::Result<Box<dyn Backend>> {
-        Ok(match self {
-            Device::Cpu => Box::new(crate::belief::sparse::CpuBackend::new(game.clone(), envs)),
-            Device::Gpu(g) => Box::new(crate::gpu::backend::GpuBackend::new(
-                g.clone(),
-                game.clone(),
-                envs,
-            )?),
-        })
-    }
 }

@@ -1,0 +1,441 @@
+//! The CPU backend: E beliefs in f32, each a `SparseBelief`, filtered in parallel with rayon.
+//!
+//! The filter runs "pull" style: only joint states the observation allows (camera sensing
+//! leaves a few cells per robot) are candidates, and each candidate sums over its
+//! predecessors under the joint action. A step then costs about the observation's support,
+//! not the joint space. Environments never interact inside the filter and the parameter
+//! update is applied in environment order, so results do not depend on the number of threads.
+
+use crate::abap::history::BeliefKey;
+use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
+use crate::belief::sparse::{Initial, SparseBelief};
+use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Per entry of theta, one step's `sum(w c)` and `sum(w)` (`Backend::learn`), and the
+/// entries touched, so that clearing costs what the step touched.
+#[derive(Default)]
+struct Batch {
+    sum: Vec<f32>,
+    weight: Vec<f32>,
+    touched: Vec<u32>,
+}
+
+pub struct CpuBackend {
+    game: Arc<TeamGame>,
+    init: Arc<Initial>,
+    /// `pre[(s * 4 + a)]` = the (state, probability) pairs that move to `s` under `a`.
+    pre_start: Vec<u32>,
+    pre: Vec<(u32, f32)>,
+    beliefs: Vec<SparseBelief>,
+    /// The beliefs before the last `filter`, which `learn` reads.
+    prev: Vec<SparseBelief>,
+    theta: Vec<f32>,
+    /// The batched update's sums, kept so a step allocates nothing.
+    batch: Batch,
+    /// `StepSize::Visits` counts, one per entry of theta; empty until the first such update.
+    visits: Vec<f32>,
+}
+
+impl CpuBackend {
+    pub fn new(game: Arc<TeamGame>, envs: usize) -> CpuBackend {
+        let theta = vec![0.0; game.joint_states * game.joint_actions];
+        let init = Arc::new(Initial::new(&game));
+        let mut lists: Vec<Vec<(u32, f32)>> = vec![Vec::new(); game.s1 * 4];
+        for s in 0..game.s1 {
+            for a in 0..4 {
+                for (to, p) in game.robot_moves(s, a).iter() {
+                    lists[to * 4 + a].push((s as u32, p as f32));
+                }
+            }
+        }
+        let mut pre_start = vec![0u32];
+        let mut pre = Vec::new();
+        for l in lists {
+            pre.extend(l);
+            pre_start.push(pre.len() as u32);
+        }
+        let beliefs = vec![
+            SparseBelief {
+                initial: true,
+                ..Default::default()
+            };
+            envs
+        ];
+        CpuBackend {
+            game,
+            init,
+            pre_start,
+            pre,
+            prev: beliefs.clone(),
+            beliefs,
+            theta,
+            batch: Batch::default(),
+            visits: Vec::new(),
+        }
+    }
+
+    pub fn description() -> String {
+        format!("cpu (sparse f32, {} threads)", rayon::current_num_threads())
+    }
+
+    pub fn game(&self) -> &TeamGame {
+        &self.game
+    }
+
+    pub fn sparse(&self, env: usize) -> &SparseBelief {
+        &self.beliefs[env]
+    }
+
+    fn predecessors(&self, s: usize, a: usize) -> &[(u32, f32)] {
+        &self.pre[self.pre_start[s * 4 + a] as usize..self.pre_start[s * 4 + a + 1] as usize]
+    }
+
+    /// `sum_x P(y|x,u) b(x)` for one joint state `y`.
+    fn pull(&self, b: &SparseBelief, y: &Tuple, u: usize) -> f32 {
+        let g = &*self.game;
+        let mut sum = if g.collides(y, u) {
+            b.get(g.encode(y), &self.init)
+        } else {
+            0.0
+        };
+        let lists: Vec<&[(u32, f32)]> = (0..g.robots)
+            .map(|i| self.predecessors(y[i], g.action_of(u, i)))
+            .collect();
+        let lens: Vec<usize> = lists.iter().map(|l| l.len()).collect();
+        for_each_choice(&lens, |k| {
+            let mut x = [0usize; MAX_ROBOTS];
+            let mut p = 1.0f32;
+            for i in 0..g.robots {
+                x[i] = lists[i][k[i]].0 as usize;
+                p *= lists[i][k[i]].1;
+            }
+            if g.valid(&x) && !g.collides(&x, u) {
+                let bx = b.get(g.encode(&x), &self.init);
+                if bx != 0.0 {
+                    sum += p * bx;
+                }
+            }
+        });
+        sum
+    }
+
+    /// Prediction alone by pushing the support through the kernel (the zero-likelihood fallback).
+    fn push_predict(&self, b: &SparseBelief, u: usize) -> SparseBelief {
+        let g = &*self.game;
+        let mut acc: std::collections::BTreeMap<u32, f32> = std::collections::BTreeMap::new();
+        let mut add = |x: usize, bx: f32| {
+            g.for_each_successor(x, u, |y, q| {
+                *acc.entry(y as u32).or_insert(0.0) += q as f32 * bx
+            })
+        };
+        if b.initial {
+            for &x in &self.init.support {
+                add(x as usize, self.init.p);
+            }
+        } else {
+            for (&x, &bx) in b.idx.iter().zip(&b.p) {
+                add(x as usize, bx);
+            }
+        }
+        let total: f64 = acc.values().map(|&v| v as f64).sum();
+        SparseBelief {
+            initial: false,
+            idx: acc.keys().copied().collect(),
+            p: acc.values().map(|&v| (v as f64 / total) as f32).collect(),
+        }
+    }
+
+    fn filter_one(&self, b: &SparseBelief, u: usize, z: &[u32]) -> (SparseBelief, bool) {
+        let g = &*self.game;
+        let cands: Vec<Vec<(usize, f32)>> = (0..g.robots)
+            .map(|i| {
+                g.robot_states_for(z[i] as usize)
+                    .into_iter()
+                    .map(|s| (s, g.robot_likelihood(s, z[i] as usize) as f32))
+                    .filter(|c| c.1 > 0.0)
+                    .collect()
+            })
+            .collect();
+        let mut out: Vec<(u32, f32)> = Vec::new();
+        let lens: Vec<usize> = cands.iter().map(|c| c.len()).collect();
+        for_each_choice(&lens, |k| {
+            let mut y = [0usize; MAX_ROBOTS];
+            let mut like = 1.0f32;
+            for i in 0..g.robots {
+                y[i] = cands[i][k[i]].0;
+                like *= cands[i][k[i]].1;
+            }
+            if g.valid(&y) {
+                let pr = self.pull(b, &y, u);
+                if pr != 0.0 {
+                    out.push((g.encode(&y) as u32, like * pr));
+                }
+            }
+        });
+        let norm: f64 = out.iter().map(|e| e.1 as f64).sum();
+        if !(norm > 0.0 && norm.is_finite()) {
+            return (self.push_predict(b, u), true);
+        }
+        out.sort_unstable_by_key(|e| e.0);
+        let inv = 1.0 / norm;
+        (
+            SparseBelief {
+                initial: false,
+                idx: out.iter().map(|e| e.0).collect(),
+                p: out.iter().map(|e| (e.1 as f64 * inv) as f32).collect(),
+            },
+            false,
+        )
+    }
+
+    fn for_each_entry(&self, b: &SparseBelief, mut f: impl FnMut(usize, f32)) {
+        if b.initial {
+            for &x in &self.init.support {
+                f(x as usize, self.init.p);
+            }
+        } else {
+            for (&x, &p) in b.idx.iter().zip(&b.p) {
+                f(x as usize, p);
+            }
+        }
+    }
+
+    /// Restores beliefs (from a checkpoint).
+    pub fn set_beliefs(&mut self, beliefs: Vec<SparseBelief>) {
+        assert_eq!(beliefs.len(), self.beliefs.len());
+        self.prev = beliefs.clone();
+        self.beliefs = beliefs;
+    }
+
+    pub fn beliefs(&self) -> &[SparseBelief] {
+        &self.beliefs
+    }
+}
+
+impl CpuBackend {
+    fn q_of(&self, beliefs: &[SparseBelief], out: &mut [f32]) {
+        let na = self.game.joint_actions;
+        // The initial belief spans nearly every joint state and is the same in every
+        // environment: its Q is summed once (in the same order, so bit for bit the same).
+        let initial = beliefs.iter().any(|b| b.initial).then(|| {
+            let mut q = vec![0.0; na];
+            self.q_one(
+                &SparseBelief {
+                    initial: true,
+                    ..Default::default()
+                },
+                &mut q,
+            );
+            q
+        });
+        out.par_chunks_mut(na)
+            .zip(beliefs.par_iter())
+            .for_each(|(q, b)| match (&initial, b.initial) {
+                (Some(qi), true) => q.copy_from_slice(qi),
+                _ => self.q_one(b, q),
+            });
+    }
+
+    fn q_one(&self, b: &SparseBelief, q: &mut [f32]) {
+        let na = self.game.joint_actions;
+        let theta = &self.theta;
+        q.fill(0.0);
+        self.for_each_entry(b, |x, p| {
+            let row = &theta[x * na..(x + 1) * na];
+            for (qu, &t) in q.iter_mut().zip(row) {
+                *qu += p * t;
+            }
+        });
+    }
+
+    fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport {
+        let n = self.game.robots;
+        let results: Vec<Option<(SparseBelief, bool)>> = (0..self.beliefs.len())
+            .into_par_iter()
+            .map(|e| {
+                if skip[e] {
+                    None
+                } else {
+                    Some(self.filter_one(
+                        &self.beliefs[e],
+                        actions[e] as usize,
+                        &obs[e * n..(e + 1) * n],
+                    ))
+                }
+            })
+            .collect();
+        let mut report = FilterReport::default();
+        for (e, r) in results.into_iter().enumerate() {
+            match r {
+                Some((b, fell_back)) => {
+                    self.prev[e] = std::mem::replace(&mut self.beliefs[e], b);
+                    report.fallbacks += fell_back as usize;
+                }
+                None => self.prev[e] = self.beliefs[e].clone(),
+            }
+        }
+        report
+    }
+}
+
+impl Backend for CpuBackend {
+    fn describe(&self) -> String {
+        CpuBackend::description()
+    }
+
+    fn envs(&self) -> usize {
+        self.beliefs.len()
+    }
+
+    fn set_theta(&mut self, theta: &[f32]) {
+        assert_eq!(theta.len(), self.theta.len(), "theta has J * U entries");
+        self.theta.copy_from_slice(theta);
+    }
+
+    fn theta(&mut self) -> Vec<f32> {
+        self.theta.clone()
+    }
+
+    fn reset(&mut self, envs: &[usize]) {
+        for &e in envs {
+            self.beliefs[e] = SparseBelief {
+                initial: true,
+                ..Default::default()
+            };
+        }
+    }
+
+    fn observe(
+        &mut self,
+        delta: f64,
+        q: &mut [f32],
+        mask: &mut [u32],
+        keys: Option<&mut [BeliefKey]>,
+    ) {
+        self.q_of(&self.beliefs, q);
+        let na = self.game.joint_actions;
+        let w = crate::backend::mask_words(na);
+        for (qe, me) in q.chunks(na).zip(mask.chunks_mut(w)) {
+            crate::backend::delta_optimal(qe, delta, me);
+        }
+        if let Some(out) = keys {
+            out.par_iter_mut()
+                .zip(self.beliefs.par_iter())
+                .for_each(|(k, b)| {
+                    *k = if b.initial {
+                        self.init.key
+                    } else {
+                        BeliefKey::top(&b.idx, &b.p)
+                    };
+                });
+        }
+    }
+
+    fn filter(
+        &mut self,
+        actions: &[u32],
+        obs: &[u32],
+        skip: &[bool],
+        q_next: Option<&mut [f32]>,
+    ) -> FilterReport {
+        let report = self.update(actions, obs, skip);
+        if let Some(q) = q_next {
+            self.q_of(&self.beliefs, q);
+        }
+        report
+    }
+
+    fn learn(
+        &mut self,
+        form: UpdateForm,
+        step: StepSize,
+        actions: &[u32],
+        coeff: &[f32],
+        target: &[f32],
+    ) {
+        let na = self.game.joint_actions;
+        let mut theta = std::mem::take(&mut self.theta);
+        let mut visits = std::mem::take(&mut self.visits);
+        let mut batch = std::mem::take(&mut self.batch);
+        let counted = matches!(step, StepSize::Visits { .. });
+        if counted && visits.is_empty() {
+            visits = vec![0.0; theta.len()];
+        }
+        if batch.sum.len() != theta.len() {
+            batch.sum = vec![0.0; theta.len()];
+            batch.weight = vec![0.0; theta.len()];
+        }
+        // The step size of entry k for this environment's update, its count first raised.
+        // Entries reached only through the initial belief share their count bit for bit, and
+        // the step is a function of the count, so the last `powf` is kept: the same bits.
+        let mut last = (f32::NAN.to_bits(), 1.0f32);
+        let mut alpha = |k: usize, p: f32| {
+            if counted {
+                visits[k] += p;
+                let n = visits[k].to_bits();
+                if n != last.0 {
+                    last = (n, step.alpha(visits[k]));
+                }
+                last.1
+            } else {
+                step.alpha(0.0)
+            }
+        };
+        let soft = form == UpdateForm::SoftAggregation;
+        for (e, b) in self.prev.iter().enumerate() {
+            if coeff[e] == 0.0 {
+                continue;
+            }
+            let a = actions[e] as usize;
+            self.for_each_entry(b, |x, p| {
+                let k = x * na + a;
+                let w = alpha(k, p) * p;
+                let c = if soft { target[e] - theta[k] } else { coeff[e] };
+                if batch.weight[k] == 0.0 {
+                    batch.touched.push(k as u32);
+                }
+                batch.sum[k] += w * c;
+                batch.weight[k] += w;
+            });
+        }
+        for &k in &batch.touched {
+            let k = k as usize;
+            theta[k] += batch.sum[k] / batch.weight[k].max(1.0);
+            batch.sum[k] = 0.0;
+            batch.weight[k] = 0.0;
+        }
+        batch.touched.clear();
+        self.theta = theta;
+        self.visits = visits;
+        self.batch = batch;
+    }
+
+    fn visits(&mut self) -> Vec<f32> {
+        if self.visits.is_empty() {
+            vec![0.0; self.theta.len()]
+        } else {
+            self.visits.clone()
+        }
+    }
+
+    fn set_visits(&mut self, visits: &[f32]) {
+        assert_eq!(visits.len(), self.theta.len(), "visits have J * U entries");
+        self.visits = visits.to_vec();
+    }
+
+    fn save_beliefs(&mut self) -> Vec<SparseBelief> {
+        self.beliefs.clone()
+    }
+
+    fn load_beliefs(&mut self, beliefs: &[SparseBelief]) {
+        self.set_beliefs(beliefs.to_vec());
+    }
+
+    fn belief(&mut self, env: usize) -> Vec<(usize, f64)> {
+        let mut v = Vec::new();
+        self.for_each_entry(&self.beliefs[env], |x, p| v.push((x, p as f64)));
+        v
+    }
+}

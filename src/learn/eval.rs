@@ -1,0 +1,135 @@
+//! The paper's evaluation protocol: exploration off, independent trials from the start
+//! configuration and the initial belief, under one method's rule on a learnt theta.
+
+use super::run::Envs;
+use crate::abap::history::History;
+use crate::backend::device::Device;
+use crate::config::{Config, Method};
+use crate::error::Result;
+use crate::model::team::TeamGame;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalStats {
+    pub trials: usize,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub success: f64,
+    pub coordination: f64,
+    pub collisions_per_trial: f64,
+    /// Share of trials whose first joint action collides: the move made blind, at the initial
+    /// belief, where the Q-values of every joint action lie close together.
+    #[serde(default)]
+    pub first_step_collisions: f64,
+    /// Share of trials that failed with the team in one joint state for the last
+    /// `STALL_STEPS` steps of the horizon: with theta frozen, a joint action that leaves the
+    /// state as it is, or collides, at a belief that no longer changes.
+    #[serde(default)]
+    pub stalled_failures: f64,
+}
+
+/// How long a failed trial must sit in one joint state, at the end, to count as stalled.
+pub const STALL_STEPS: usize = 30;
+
+/// The paper's protocol: exploration off, `trials` independent trials of `horizon` steps from
+/// the start configuration and the initial belief; a trial ends at the goal. With
+/// `eval.history = "extend"` the trials' plays enter (a copy of) the history, stamped with one
+/// clock that runs on across batches, so "most recent" stays well defined.
+pub fn evaluate(
+    cfg: &Config,
+    game: &Arc<TeamGame>,
+    method: Method,
+    theta: &[f32],
+    history: &History,
+    learnt_t: u64,
+    device: &Device,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<EvalStats> {
+    let ev = &cfg.eval;
+    let sizes = crate::footprint::Sizes::new(game.map.cells, game.robots);
+    crate::footprint::evaluation(cfg, sizes, history.len(), matches!(device, Device::Gpu(_)))
+        .check(
+            &format!("evaluating {} trials", ev.trials),
+            cfg.memory_limit_bytes as u128,
+        )?;
+    let delta = if method == Method::Qmdp {
+        0.0
+    } else {
+        cfg.delta(learnt_t)
+    };
+    let mut hist = history.clone();
+    let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
+        (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
+    let (mut first_collisions, mut stalled) = (0u64, 0u64);
+    let mut first = 0;
+    let mut clock = learnt_t;
+    while first < ev.trials {
+        let b = ev.batch.min(ev.trials - first);
+        let mut backend = device.backend(game, b)?;
+        backend.set_theta(theta);
+        let mut envs = Envs::new(game.clone(), backend, ev.seed, first);
+        let mut done = vec![false; b];
+        let mut ret = vec![0.0f64; b];
+        let mut rewards = vec![0.0; b];
+        let mut disc = 1.0;
+        // Steps since each trial's true joint state last changed, and that state.
+        let mut still = vec![0usize; b];
+        let mut last = envs.states.clone();
+        for k in 0..ev.horizon {
+            let s = envs.step(
+                cfg,
+                method,
+                &mut hist,
+                clock,
+                false,
+                delta,
+                &done,
+                &mut rewards,
+            )?;
+            clock += 1;
+            coord += s.coordinated;
+            collisions += s.collisions;
+            if k == 0 {
+                first_collisions += s.collisions;
+            }
+            steps += done.iter().filter(|d| !**d).count() as u64;
+            for i in 0..b {
+                if !done[i] {
+                    ret[i] += disc * rewards[i];
+                    if envs.states[i] == last[i] {
+                        still[i] += 1;
+                    } else {
+                        (still[i], last[i]) = (0, envs.states[i]);
+                    }
+                    if envs.last_goal[i] {
+                        done[i] = true;
+                        successes += 1;
+                    }
+                }
+            }
+            disc *= game.gamma;
+            if done.iter().all(|&d| d) {
+                break;
+            }
+        }
+        let stall = STALL_STEPS.min(ev.horizon);
+        stalled += (0..b).filter(|&i| !done[i] && still[i] >= stall).count() as u64;
+        returns.extend(ret);
+        first += b;
+        progress(first as u64, ev.trials as u64);
+    }
+    let n = returns.len() as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let var = returns.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / (n - 1.0).max(1.0);
+    Ok(EvalStats {
+        trials: returns.len(),
+        mean_return: mean,
+        std_return: var.sqrt(),
+        success: successes as f64 / n,
+        coordination: coord as f64 / steps.max(1) as f64,
+        collisions_per_trial: collisions as f64 / n,
+        first_step_collisions: first_collisions as f64 / n,
+        stalled_failures: stalled as f64 / n,
+    })
+}
