@@ -38,6 +38,10 @@ pub enum Error {
         "learning diverged after {transitions} transitions: {what} (lower learn.alpha0 or check the model)"
     )]
     Diverged { transitions: u64, what: String },
+    /// The GPU failed: no device, a lost device, a readback that did not complete. Not bad
+    /// input, so it has its own exit status (4).
+    #[error("GPU device fault: {0}")]
+    Device(String),
     /// A model or table that would not fit the memory limit, estimated before allocating.
     #[error(
         "{what} needs {need} bytes, more than the limit of {limit} bytes (set memory_limit_bytes to raise it)"

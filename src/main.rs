@@ -9,6 +9,10 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
     }
+    // Output piped into `head` and closed early ends the process quietly, as for other tools,
+    // rather than as a panic on the next print.
+    // SAFETY: restoring a default disposition before any thread exists.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let args = match cli::Cli::try_parse() {
         Ok(a) => a,
         Err(e) => cli::usage_exit(e),

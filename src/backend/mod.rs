@@ -81,6 +81,11 @@ pub fn in_mask(mask: &[u32], u: usize) -> bool {
 }
 
 pub trait Backend: Send {
+    /// A device fault that has made the answers since unreliable (a failed GPU readback, a
+    /// lost device); the step stops with `Error::Device` when there is one.
+    fn fault(&self) -> Option<String> {
+        None
+    }
     /// A short description, e.g. "cpu (sparse f32, 2 threads)".
     fn describe(&self) -> String;
     fn envs(&self) -> usize;

@@ -100,10 +100,11 @@ enum Cmd {
         #[arg(long)]
         force: bool,
     },
-    /// Evaluate a run folder with the paper's protocol.
     /// Evaluate a run folder (its params.bin) or any checkpoint file with the paper's protocol.
     Eval {
+        /// A run folder, or a params.bin or checkpoint.bin file.
         run: PathBuf,
+        /// Override a config key of the evaluation, e.g. --set eval.trials=500 (repeatable).
         #[arg(long = "set")]
         set: Vec<String>,
         /// Choose joint actions by another method's rule on the same theta and history
@@ -139,20 +140,25 @@ enum Cmd {
             value_delimiter = ',',
             default_value = "isr,mit,pentagon,cit,suny,cmu"
         )]
+        /// Scenario ids, comma-separated.
         scenarios: Vec<String>,
+        /// Methods, comma-separated.
         #[arg(
             long,
             value_delimiter = ',',
             default_value = "caql,no-coord,greedy,central,qmdp"
         )]
         methods: Vec<String>,
+        /// Seeds, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "1,2,3")]
         seeds: Vec<u64>,
         /// Runs at once on this machine (default: one per core, each on one thread).
         #[arg(long)]
         jobs: Option<usize>,
+        /// Override a config key in every run (repeatable).
         #[arg(long = "set")]
         set: Vec<String>,
+        /// The folder that receives one run folder per job.
         #[arg(short, long, default_value = "runs/sweep")]
         out: PathBuf,
         /// Write `<out>/sweep.sbatch` (one array task per run) instead of running.
@@ -198,6 +204,8 @@ pub fn run(cli: Cli) -> std::result::Result<(), (String, i32)> {
     dispatch(&cli).map_err(|e| {
         let code = if let Some(Error::Diverged { .. }) = e.downcast_ref::<Error>() {
             3
+        } else if let Some(Error::Device(_)) = e.downcast_ref::<Error>() {
+            4
         } else if e.downcast_ref::<Error>().is_some() || e.downcast_ref::<Usage>().is_some() {
             2
         } else if e.downcast_ref::<Interrupted>().is_some() {
@@ -412,8 +420,8 @@ fn scenarios(cli: &Cli) -> Result<()> {
     let mut rows = Vec::new();
     if !cli.json {
         println!(
-            "{:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
-            "id", "cells", "states", "joint states", "actions", "belief", "theta"
+            "{:<9} {:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+            "id", "name", "cells", "states", "joint states", "actions", "belief", "theta"
         );
     }
     for s in &scenario::SCENARIOS {
@@ -434,7 +442,8 @@ fn scenarios(cli: &Cli) -> Result<()> {
             rows.push(serde_json::json!({"id": s.id, "label": s.label, "cells": game.map.cells, "robot_states": game.s1, "joint_states": game.valid_joint_states(), "joint_state_indices": game.joint_states, "joint_actions": game.joint_actions, "belief_bytes": belief, "theta_bytes": theta}));
         } else {
             println!(
-                "{:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+                "{:<9} {:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+                s.id,
                 s.label,
                 game.map.cells,
                 game.s1,
@@ -764,7 +773,7 @@ pub(crate) fn train_run(
             .into());
         }
     }
-    let trained = trainer.finish();
+    let trained = trainer.finish()?;
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
     write_run(cfg, &game, &trained, dir, wall)?;

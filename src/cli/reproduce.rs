@@ -250,14 +250,14 @@ fn table_md(doc: &serde_json::Value) -> String {
         let paper = |m: &str| {
             format!(
                 "{:.3} ({:.2}%)",
-                r["paper"][m]["return"].as_f64().unwrap(),
-                r["paper"][m]["success"].as_f64().unwrap()
+                r["paper"][m]["return"].as_f64().unwrap_or(f64::NAN),
+                r["paper"][m]["success"].as_f64().unwrap_or(f64::NAN)
             )
         };
         let _ = writeln!(
             s,
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
-            r["label"].as_str().unwrap(),
+            r["label"].as_str().unwrap_or("?"),
             cell("caql"),
             cell("no-coord"),
             cell("greedy"),

@@ -192,6 +192,9 @@ impl Envs {
             &mut self.mask,
             use_history.then_some(&mut self.keys[..]),
         );
+        if let Some(msg) = self.backend.fault() {
+            return Err(crate::error::Error::Device(msg));
+        }
         // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
@@ -265,6 +268,9 @@ impl Envs {
                 learn.then_some(&mut self.q_next[..]),
             )
             .fallbacks as u64;
+        if let Some(msg) = self.backend.fault() {
+            return Err(crate::error::Error::Device(msg));
+        }
         if learn {
             finite(&self.q_next, na, done, t, "Q-value of the next belief")?;
             let step = cfg.step_size(t);

@@ -217,18 +217,21 @@ impl<'a> Trainer<'a> {
         (self.envs.backend.theta(), visits, snap)
     }
 
-    pub fn finish(mut self) -> Trained {
-        Trained {
-            theta: self.envs.backend.theta(),
+    /// Fails on a device fault met while reading the results back.
+    pub fn finish(mut self) -> Result<Trained> {
+        let theta = self.envs.backend.theta();
+        if let Some(msg) = self.envs.backend.fault() {
+            return Err(crate::error::Error::Device(msg));
+        }
+        Ok(Trained {
+            theta,
             history: self.history,
             curve: self.curve,
             transitions: self.totals.t,
-        }
+        })
     }
 }
 
-/// Learns `cfg.learn.transitions` transitions with `cfg.learn.envs` environments.
-/// `progress(done, total)` is called after every step.
 /// Refuses, before allocating, a run that would pass `memory_limit_bytes` or whose relaxed
 /// start would take far longer than learning.
 pub fn check_footprint(cfg: &Config, game: &TeamGame, device: &Device) -> Result<()> {
@@ -250,6 +253,8 @@ fn check_memory(cfg: &Config, game: &TeamGame, device: &Device) -> Result<()> {
     )
 }
 
+/// Learns `cfg.learn.transitions` transitions with `cfg.learn.envs` environments.
+/// `progress(done, total)` is called after every step.
 pub fn train(
     cfg: &Config,
     game: &Arc<TeamGame>,
@@ -267,5 +272,5 @@ pub fn train(
     }
     let mut tr = Trainer::new(cfg, game, device)?;
     tr.run(cfg.learn.transitions, progress, &|| false)?;
-    Ok(tr.finish())
+    tr.finish()
 }

@@ -87,7 +87,7 @@ fn a_resumed_run_ends_bit_identical() {
             second
                 .run(c.learn.transitions, &mut |_, _| {}, &|| false)
                 .unwrap();
-            let resumed = second.finish();
+            let resumed = second.finish().unwrap();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(
                 bits(&resumed.theta),

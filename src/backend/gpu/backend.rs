@@ -143,6 +143,8 @@ struct Chunk {
 }
 
 pub struct GpuBackend {
+    /// The first device fault seen (see `read_back`).
+    fault: std::sync::Mutex<Option<String>>,
     gpu: Arc<Gpu>,
     game: Arc<TeamGame>,
     kernels: Kernels,
@@ -212,21 +214,17 @@ impl GpuBackend {
         let (j, na) = (game.joint_states, game.joint_actions);
         let theta_bytes = (j * na * 4) as u64;
         if theta_bytes > binding_cap {
-            return Err(Error::invalid(
-                "--backend",
-                format!(
-                    "gpu: theta needs {theta_bytes} bytes, more than this adapter binds ({binding_cap})"
-                ),
-            ));
+            return Err(Error::Device(format!(
+                "theta needs {theta_bytes} bytes, more than this adapter binds ({binding_cap})"
+            )));
         }
         let belief_bytes = (j * 4) as u64;
         let per_chunk = ((binding_cap / belief_bytes) as usize)
             .min(MAX_CHUNK_ENVS)
             .min(chunk_limit.max(1));
         if per_chunk == 0 {
-            return Err(Error::invalid(
-                "--backend",
-                "gpu: one belief is larger than this adapter binds",
+            return Err(Error::Device(
+                "one belief is larger than this adapter binds".into(),
             ));
         }
         let tables = Tables::new(&game);
@@ -355,6 +353,7 @@ impl GpuBackend {
             theta,
             visits,
             theta_read,
+            fault: std::sync::Mutex::new(None),
             cur: 0,
             pending_learn: None,
             pending_reset: vec![1; envs],
@@ -455,23 +454,45 @@ impl GpuBackend {
     }
 
     /// Maps the staging buffers, waits, and hands each one's bytes to `take`.
+    /// A failed map or a lost device is recorded in `fault` (the trait's `fault` reports it and
+    /// the step stops); `take` then sees nothing and the caller's buffers keep their contents.
     fn read_back(&self, buffers: &[&wgpu::Buffer], mut take: impl FnMut(usize, &[u8])) {
+        if self.fault.lock().is_ok_and(|f| f.is_some()) {
+            return;
+        }
+        let failed = Arc::new(std::sync::Mutex::new(None::<String>));
         for b in buffers {
-            b.slice(..).map_async(wgpu::MapMode::Read, |r| {
-                r.expect("GPU readback failed");
+            let failed = failed.clone();
+            b.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                if let Err(e) = r
+                    && let Ok(mut f) = failed.lock()
+                {
+                    *f = Some(format!("a GPU readback failed: {e}"));
+                }
             });
         }
-        self.gpu
-            .device
-            .poll(wgpu::PollType::Wait {
-                submission_index: None,
-                timeout: None,
-            })
-            .expect("GPU device lost");
+        let polled = self.gpu.device.poll(wgpu::PollType::Wait {
+            submission_index: None,
+            timeout: None,
+        });
+        let mut fault = failed.lock().ok().and_then(|mut f| f.take());
+        if let Err(e) = polled {
+            fault = Some(format!("the GPU device was lost: {e}"));
+        }
+        if let Some(msg) = fault {
+            if let Ok(mut f) = self.fault.lock() {
+                *f = Some(msg);
+            }
+            return;
+        }
         for (i, b) in buffers.iter().enumerate() {
-            {
-                let view = b.slice(..).get_mapped_range().expect("mapped readback");
-                take(i, &view);
+            match b.slice(..).get_mapped_range() {
+                Ok(view) => take(i, &view),
+                Err(e) => {
+                    if let Ok(mut f) = self.fault.lock() {
+                        *f = Some(format!("a GPU readback could not be mapped: {e}"));
+                    }
+                }
             }
             b.unmap();
         }
@@ -485,6 +506,10 @@ impl GpuBackend {
 }
 
 impl Backend for GpuBackend {
+    fn fault(&self) -> Option<String> {
+        self.fault.lock().ok().and_then(|f| f.clone())
+    }
+
     fn describe(&self) -> String {
         format!(
             "gpu: {} ({} chunk{})",

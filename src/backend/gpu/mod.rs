@@ -165,12 +165,7 @@ impl Gpu {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
-        .map_err(|e| {
-            Error::invalid(
-                "--backend",
-                format!("the GPU adapter refused a device: {e}"),
-            )
-        })?;
+        .map_err(|e| Error::Device(format!("the GPU adapter refused a device: {e}")))?;
         Ok(Some(Gpu {
             device,
             queue,
