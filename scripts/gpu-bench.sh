@@ -1,11 +1,29 @@
 #!/usr/bin/env bash
-# The GPU sweep of `caql bench` on MIT, for a machine with a GPU: under 5 minutes, one JSON.
+# Every GPU figure caql reports, in one short run on a machine with a GPU (under 8 minutes):
+# the E sweep of `caql bench` on MIT (train step, No-Coord's step, ABAP search, belief + Q,
+# each phase and kernel), then the seconds of training to 95% of QMDP's return on MIT.
+# Writes one JSON file. CI runs it at a tiny size on lavapipe (the variables below), so it
+# cannot rot.
 # Usage: scripts/gpu-bench.sh [out.json]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-gpu-bench.json}"
+envs="${GPU_BENCH_ENVS:-1,64,1024,4096,16384,65536}"
+seconds="${GPU_BENCH_SECONDS:-1.5}"
+scenario="${GPU_BENCH_SCENARIO:-mit}"
+quality_envs="${GPU_BENCH_QUALITY_ENVS:-4096,16384}"
+budget="${GPU_BENCH_BUDGET:-4000000}"
+every="${GPU_BENCH_EVERY:-200000}"
+trials="${GPU_BENCH_TRIALS:-500}"
+limit="${GPU_BENCH_LIMIT:-220}"
 export NODEVICE_SELECT=1
 cargo build --release --quiet
-timeout 280 ./target/release/caql --backend gpu bench --scenarios mit \
-  --envs 1,64,1024,4096,16384,65536 --seconds 1.5 --out "$out"
+tmp="$(mktemp -d)"
+trap 'rm -rf "$tmp"' EXIT
+timeout "$limit" ./target/release/caql --quiet --backend gpu bench --scenarios "$scenario" \
+  --envs "$envs" --seconds "$seconds" --out "$tmp/sweep.json"
+timeout "$limit" ./target/release/caql --quiet --backend gpu bench --scenarios "$scenario" \
+  --envs "$quality_envs" --quality 0.95 --quality-every "$every" --quality-budget "$budget" \
+  --quality-trials "$trials" --out "$tmp/quality.json"
+{ printf '{"sweep": '; cat "$tmp/sweep.json"; printf ',\n"time_to_quality": '; cat "$tmp/quality.json"; printf '}\n'; } > "$out"
 echo "wrote $out"

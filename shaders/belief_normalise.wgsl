@@ -1,6 +1,6 @@
 // Normalise each environment's corrected belief (one workgroup per environment). When the
 // normaliser is zero or not finite, the belief becomes the prediction alone, renormalised
-// (SPEC section 3), and `fallback[e]` is set.
+// (docs/model.md, "The common belief"), and `fallback[e]` is set.
 
 // Bindings 0-9 are declared in dynamics.wgsl.
 @group(0) @binding(10) var<storage, read> partial: array<f32>;

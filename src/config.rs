@@ -48,7 +48,7 @@ pub enum Form {
     SoftAggregation,
 }
 
-/// What the step size alpha counts (SPEC leaves its schedule to us).
+/// What the step size alpha counts (the paper leaves its schedule to us; docs/model.md, "Step sizes").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AlphaBy {
@@ -118,7 +118,7 @@ pub struct LearnConfig {
     /// `delta_t = delta0 (1 + t / delta_scale)^(-delta_power)`.
     pub delta0: f64,
     pub delta_scale: f64,
-    /// Below 1/2, so that `sqrt(log log t / t) / delta_t -> 0` (SPEC section 4).
+    /// Below 1/2, so that `sqrt(log log t / t) / delta_t -> 0` (docs/model.md, "The virtual game").
     #[serde(default = "default_delta_power")]
     pub delta_power: f64,
     /// Learning-curve rows every this many transitions.

@@ -1,4 +1,4 @@
-//! Biased adaptive play (Wang & Sandholm, NIPS 2002), as SPEC section 4 states it.
+//! Biased adaptive play (Wang & Sandholm, NIPS 2002), as docs/model.md ("Coordination") states it.
 //!
 //! Joint actions are numbers in base `own` (agent 0 the least significant digit). The virtual
 //! game gives 1 to the joint actions in D and 0 elsewhere.
@@ -48,7 +48,7 @@ pub struct Decision<'a> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Uninformed {
-    /// Any own action, uniformly (SPEC's tie rule read literally).
+    /// Any own action, uniformly (the tie rule read literally).
     Any,
     /// Its own part of a uniformly drawn member of D: the tie is broken toward actions that
     /// some member of D uses, since the rest can never score in the virtual game.

@@ -18,7 +18,7 @@ pub mod gpu;
 use crate::abap::history::BeliefKey;
 use crate::belief::sparse::SparseBelief;
 
-/// How one step's parameter update is formed (SPEC section 4, step 6).
+/// How one step's parameter update is formed (docs/model.md, "Learning").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum UpdateForm {
     /// `theta[:, a] += alpha * b * delta` with `delta` given per environment.

@@ -34,7 +34,7 @@ pub fn predict(game: &TeamGame, b: &[f64], u: usize) -> Vec<f64> {
 
 /// One filter step. Returns the new belief and whether the observation had zero (or
 /// non-finite) likelihood under the prediction, in which case the prediction alone,
-/// renormalised, is returned (SPEC section 3).
+/// renormalised, is returned (docs/model.md, "The common belief").
 pub fn update(game: &TeamGame, b: &[f64], u: usize, z: &[u32]) -> (Vec<f64>, bool) {
     let pred = predict(game, b, u);
     let mut post: Vec<f64> = pred

@@ -26,6 +26,7 @@ pub struct BenchArgs {
     pub envs: Vec<usize>,
     pub seconds: f64,
     pub out: Option<PathBuf>,
+    pub quality: Option<super::quality::QualityArgs>,
 }
 
 /// Bytes per second of a parallel copy of 256 MiB, best of five.
@@ -266,6 +267,7 @@ fn kernel_rates(g: &Gpu, game: &TeamGame, e: usize) -> Value {
     );
     let beliefs: Vec<f32> = (0..e).flat_map(|_| tb.initial.iter().copied()).collect();
     let zeros_e = vec![0u32; e];
+    let ones_e = vec![1u32; e];
     let obs = vec![0u32; e * n];
     let out = vec![0.0f32; e * j];
     // Positive partial sums, so that belief_normalise times its usual path, not the fallback.
@@ -318,6 +320,12 @@ fn kernel_rates(g: &Gpu, game: &TeamGame, e: usize) -> Value {
             vec![pb, c(&beliefs), bytemuck::cast_slice(&keys)],
         ),
         (
+            "belief_reset",
+            &gpu::BELIEF_RESET,
+            0,
+            vec![pb, u(&ones_e), c(&tb.initial), c(&beliefs)],
+        ),
+        (
             "theta_update",
             &gpu::THETA_UPDATE,
             0,
@@ -366,6 +374,56 @@ pub fn bench(cli: &Cli, a: &BenchArgs) -> Result<()> {
                 devices.push(d.clone());
             }
         }
+    }
+    if let Some(q) = &a.quality {
+        if !(q.share > 0.0 && q.share <= 1.5) {
+            return Err(Error::invalid("--quality", "must be a share in (0, 1.5]").into());
+        }
+        if q.every == 0 || q.budget == 0 || q.trials == 0 {
+            return Err(Error::invalid(
+                "--quality-every",
+                "--quality-every, --quality-budget and --quality-trials must be at least 1",
+            )
+            .into());
+        }
+        let mut rows = Vec::new();
+        for dev in &devices {
+            for s in &a.scenarios {
+                for &e in &a.envs {
+                    let row = super::quality::time_to_quality(dev, s, e, q)?;
+                    if !cli.quiet && !cli.json {
+                        println!(
+                            "{:<28} {:<9} E={:<6} {} (target return {:.3} = {} x QMDP's {:.3}; {} transitions)",
+                            dev.describe().chars().take(28).collect::<String>(),
+                            s,
+                            e,
+                            row["seconds_to_target"]
+                                .as_f64()
+                                .map_or("not reached".into(), |t| format!(
+                                    "{t:.1} s to the target"
+                                )),
+                            row["target_return"].as_f64().unwrap_or(f64::NAN),
+                            q.share,
+                            row["qmdp_return"].as_f64().unwrap_or(f64::NAN),
+                            row["transitions"]
+                        );
+                    }
+                    rows.push(row);
+                }
+            }
+        }
+        let doc = json!({
+            "machine": {"threads": rayon::current_num_threads()},
+            "git_revision": super::git_revision(),
+            "time_to_quality": rows,
+        });
+        if let Some(path) = &a.out {
+            caql::checkpoint::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        }
+        if cli.json {
+            println!("{}", serde_json::to_string_pretty(&doc)?);
+        }
+        return Ok(());
     }
     let copy = copy_bandwidth();
     let pb = bar(

@@ -4,6 +4,7 @@
 mod bench;
 mod interrupt;
 mod plot;
+mod quality;
 mod reproduce;
 mod show;
 mod sweep;
@@ -184,6 +185,19 @@ enum Cmd {
         /// Also write the results as JSON here.
         #[arg(short, long)]
         out: Option<PathBuf>,
+        /// Instead: seconds of training until CAQL's return reaches this share of QMDP's
+        /// (e.g. 0.95), evaluated every --quality-every transitions.
+        #[arg(long)]
+        quality: Option<f64>,
+        /// Transitions between the evaluations of --quality.
+        #[arg(long, default_value_t = 50_000)]
+        quality_every: u64,
+        /// Transitions at most for --quality.
+        #[arg(long, default_value_t = 2_000_000)]
+        quality_budget: u64,
+        /// Trials per evaluation of --quality.
+        #[arg(long, default_value_t = 500)]
+        quality_trials: usize,
     },
 }
 
@@ -346,6 +360,10 @@ fn dispatch(cli: &Cli) -> Result<()> {
             envs,
             seconds,
             out,
+            quality,
+            quality_every,
+            quality_budget,
+            quality_trials,
         } => bench::bench(
             cli,
             &bench::BenchArgs {
@@ -353,6 +371,12 @@ fn dispatch(cli: &Cli) -> Result<()> {
                 envs: envs.clone(),
                 seconds: *seconds,
                 out: out.clone(),
+                quality: quality.map(|share| quality::QualityArgs {
+                    share,
+                    every: *quality_every,
+                    budget: *quality_budget,
+                    trials: *quality_trials,
+                }),
             },
         ),
     }

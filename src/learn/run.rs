@@ -1,5 +1,5 @@
 //! E team environments stepped together: action selection, the true dynamics, the belief
-//! backend and (when learning) the summed approximate Q-learning update of SPEC section 4.
+//! backend and (when learning) the summed approximate Q-learning update of docs/model.md, "Learning".
 
 use super::policy::{self, Shared};
 use crate::abap::bap::JointSpace;

@@ -1,4 +1,4 @@
-//! The single-robot navigation model (SPEC section 1), generated from a map.
+//! The single-robot navigation model (docs/model.md, "The robot"), generated from a map.
 //!
 //! A robot's state is `4 * cell + heading`. The generator writes the same model as
 //! Cassandra's building files (forward / turn left / turn right / declare, four absorbing

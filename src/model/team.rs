@@ -1,4 +1,4 @@
-//! The team Markov game (SPEC section 2): N robots on one map.
+//! The team Markov game (docs/model.md, "The team"): N robots on one map.
 //!
 //! Joint states are indexed as a product, `x = sum_i s_i * S^i` with `S = 4 * cells` (robot 0
 //! is the least significant digit), so decoding is arithmetic; tuples with two robots in one
@@ -26,7 +26,7 @@ pub enum Sensing {
     /// A central camera reports each robot's cell (right with `p_cell`, else a uniform
     /// neighbour) and heading (right with `p_dir`, else one turn off either way).
     Camera { p_cell: f64, p_dir: f64 },
-    /// Each robot's own three side readings (SPEC section 1).
+    /// Each robot's own three side readings (docs/model.md, "The robot").
     Onboard,
 }
 

@@ -13,7 +13,7 @@ fn errors_name_the_file_or_the_override_that_gave_the_value() {
         ("learn.alpha0=-3", "--set learn.alpha0:"),
         ("learn.envs=-3", "--set learn.envs:"),
         ("game.robots=9", "--set game.robots:"),
-        // At 1/2 or above, delta_t would shrink too fast for SPEC's condition.
+        // At 1/2 or above, delta_t would shrink too fast for the condition of docs/model.md.
         ("learn.delta_power=0.5", "--set learn.delta_power:"),
         // Finite as f64, infinite as the f32 that theta is kept in.
         ("learn.theta0=1e39", "--set learn.theta0:"),
