@@ -3,7 +3,7 @@
 //! prints the bytes each belief + Q step moves and what fraction of a copy loop's bandwidth,
 //! measured in the same run, that is (on the GPU: a device-side buffer copy).
 
-use super::{Cli, bar, device, game_of};
+use super::{Session, bar, device, game_of};
 use anyhow::Result;
 use caql::abap::history::{BeliefKey, History};
 use caql::backend::device::Device;
@@ -210,7 +210,7 @@ fn train_step(
     let warm = (cfg.history_capacity().div_ceil(e) as u64).max(200);
     let warm_until = Instant::now();
     let mut t = 0u64;
-    let mut step = || {
+    let mut step = |envs: &mut Envs| {
         envs.step(
             &cfg,
             method,
@@ -225,27 +225,16 @@ fn train_step(
         Ok::<(), caql::error::Error>(())
     };
     for i in 0..warm {
-        step()?;
+        step(&mut envs)?;
         if i >= 2 && warm_until.elapsed().as_secs_f64() > seconds {
             break;
         }
     }
-    drop(step);
     let abap_before = envs.abap_seconds;
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < seconds || steps < 1 {
-        envs.step(
-            &cfg,
-            method,
-            &mut history,
-            t,
-            true,
-            0.5,
-            &done,
-            &mut rewards,
-        )?;
-        t += e as u64;
+        step(&mut envs)?;
         steps += 1;
     }
     let n = (steps * e as u64) as f64;
@@ -350,7 +339,7 @@ fn kernel_rates(g: &Gpu, game: &TeamGame, e: usize) -> Value {
     Value::Object(o)
 }
 
-pub fn bench(cli: &Cli, a: &BenchArgs) -> Result<()> {
+pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
     for &e in &a.envs {
         if e == 0 || e > 1 << 20 {
             return Err(Error::invalid("--envs", format!("{e} is outside 1..=1048576")).into());
@@ -365,7 +354,7 @@ pub fn bench(cli: &Cli, a: &BenchArgs) -> Result<()> {
         }
     }
     let mut devices = vec![];
-    match cli.backend.as_str() {
+    match cli.backend.name() {
         "cpu" => devices.push(Device::Cpu),
         "gpu" => devices.push(device(cli)?.clone()),
         _ => {

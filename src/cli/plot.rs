@@ -1,7 +1,7 @@
 //! Learning-curve pictures: `caql plot <run>...` (mean and band over the seeds of each
 //! scenario and method) and Figure 3 of `caql reproduce`, as PNG and SVG.
 
-use super::Cli;
+use super::Session;
 use anyhow::{Context, Result};
 use caql::checkpoint::state::CurveRow;
 use caql::error::Error;
@@ -181,7 +181,7 @@ pub fn read_run(dir: &Path) -> Result<(String, Vec<CurveRow>)> {
     Ok((label, rows))
 }
 
-pub fn plot(cli: &Cli, runs: &[PathBuf], out: &Path) -> Result<()> {
+pub fn plot(cli: &Session, runs: &[PathBuf], out: &Path) -> Result<()> {
     let mut groups: BTreeMap<String, Vec<Vec<CurveRow>>> = BTreeMap::new();
     for r in runs {
         let (label, rows) = read_run(r)?;

@@ -2,7 +2,7 @@
 //! beside the paper's) and Figure 3 (total reward during learning, CAQL and No-Coord).
 
 use super::plot::{Series, draw_both};
-use super::{Cli, bar_forced, device, eval_stats, game_of, train_run};
+use super::{Session, bar_forced, device, eval_stats, game_of, train_run};
 use anyhow::Result;
 use caql::backend::device::Device;
 use caql::config::{Config, Method};
@@ -38,7 +38,7 @@ struct Done {
 }
 
 pub fn reproduce(
-    cli: &Cli,
+    cli: &Session,
     quick: bool,
     out: &Path,
     only: &[String],

@@ -1,7 +1,7 @@
 //! `caql sweep` (seeds x scenarios x methods as separate run folders, run here in parallel
 //! or written as a Slurm job array) and `caql report` (Table I over seeds from run folders).
 
-use super::{Cli, Usage, bar};
+use super::{Session, Usage, bar};
 use anyhow::Result;
 use caql::config::{Config, Method};
 use caql::error::Error;
@@ -41,7 +41,7 @@ fn shell_quote(s: &str) -> String {
     }
 }
 
-pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
+pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     for s in &a.scenarios {
         if scenario::find(s).is_none() {
             return Err(Error::invalid("--scenarios", format!("unknown scenario '{s}'")).into());
@@ -79,7 +79,7 @@ pub fn sweep(cli: &Cli, a: &SweepArgs) -> Result<()> {
                     exe.clone(),
                     "--quiet".into(),
                     "--backend".into(),
-                    cli.backend.clone(),
+                    cli.backend.name().into(),
                 ];
                 let mut eval = train.clone();
                 eval.extend(["eval".into(), dir.display().to_string()]);
@@ -252,7 +252,7 @@ fn eval_cell(path: &Path) -> Result<(f64, f64)> {
     Ok((get("mean_return")?, get("success")?))
 }
 
-pub fn report(cli: &Cli, runs: &[PathBuf], out: Option<&Path>) -> Result<()> {
+pub fn report(cli: &Session, runs: &[PathBuf], out: Option<&Path>) -> Result<()> {
     // (map, column) -> seed -> (return, success)
     let mut cells: BTreeMap<(String, Column), BTreeMap<u64, (f64, f64)>> = BTreeMap::new();
     for r in runs {

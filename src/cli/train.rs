@@ -1,0 +1,264 @@
+//! `caql train`: a run folder, trained from a config or resumed from its checkpoint.
+
+use super::*;
+use anyhow::{Context, Result, bail};
+use caql::backend::device::Device;
+use caql::checkpoint;
+use caql::config::{Config, Method};
+use caql::error::Error;
+use caql::learn::train;
+use caql::model::team::TeamGame;
+use std::path::Path;
+
+/// What a run folder holds besides its config.
+pub(crate) const RUN_FILES: [&str; 5] = [
+    "params.bin",
+    "run.json",
+    "curve.csv",
+    "curve.jsonl",
+    "checkpoint.bin",
+];
+
+/// A new run may go into `dir` when it holds no run; with `force`, the old run's files are
+/// removed first, so the folder never pairs a new config with old results.
+pub(crate) fn claim_run_folder(dir: &Path, force: bool) -> Result<()> {
+    let held: Vec<&str> = RUN_FILES
+        .iter()
+        .copied()
+        .filter(|f| dir.join(f).exists())
+        .collect();
+    if held.is_empty() {
+        return Ok(());
+    }
+    if !force {
+        let hint = if held.contains(&"checkpoint.bin") {
+            format!(
+                "go on with --resume {}, or pass --force to replace it",
+                dir.display()
+            )
+        } else {
+            "pass --force to replace it".into()
+        };
+        bail!(Usage(format!(
+            "{}: holds a run ({}); {hint}",
+            dir.display(),
+            held.join(", ")
+        )));
+    }
+    for f in held.iter().chain(&["config.toml"]) {
+        let p = dir.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// The overrides a resumed run can honour: those that change nothing its checkpoint holds.
+pub(crate) fn resumable_overrides(set: &[String]) -> Result<()> {
+    for o in set {
+        let key = o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim();
+        let ok = matches!(
+            key,
+            "learn.transitions" | "learn.checkpoint_every" | "memory_limit_bytes"
+        ) || key.starts_with("eval.");
+        if !ok {
+            bail!(Usage(format!(
+                "--set {key}: a resumed run keeps the settings its checkpoint was made with; only \
+                 learn.transitions, learn.checkpoint_every, eval.* and memory_limit_bytes can change"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Training stopped by Ctrl-C after a checkpoint (exit status 130).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct Interrupted(pub(crate) String);
+
+/// Trains and writes the run folder: config.toml and run.json first, checkpoint.bin every
+/// `learn.checkpoint_every` transitions and on Ctrl-C, then curve.csv, curve.jsonl and
+/// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no
+/// summary line (a caller reports instead).
+pub(crate) fn train_run(
+    cli: &Session,
+    cfg: &Config,
+    dir: &Path,
+    silent: bool,
+    resume: bool,
+) -> Result<train::Trained> {
+    // Before the model and the initial theta are built, so that a signal in the first seconds
+    // still ends in a checkpoint.
+    interrupt::watch();
+    let game = game_of(cfg)?;
+    let started = std::time::Instant::now();
+    let device = device(cli)?;
+    // Refused before the run folder is touched.
+    train::check_footprint(cfg, &game, device)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    checkpoint::remove_stale_temps(dir);
+    let ck_path = dir.join("checkpoint.bin");
+    if cfg.learn.method == Method::Qmdp {
+        let trained = train::train(cfg, &game, device, &mut |_, _| {})?;
+        write_run(cfg, &game, &trained, dir, started.elapsed().as_secs_f64())?;
+        return Ok(trained);
+    }
+    let mut trainer = if resume {
+        let checkpoint::Saved {
+            header,
+            theta,
+            visits,
+            history,
+        } = checkpoint::read(&ck_path)?;
+        let snap = header.resume.ok_or_else(|| {
+            Error::invalid(ck_path.display().to_string(), "holds no resume state")
+        })?;
+        if header.joint_states != game.joint_states
+            || header.joint_actions != game.joint_actions
+            || header.method != cfg.learn.method.name()
+        {
+            return Err(Error::invalid(
+                ck_path.display().to_string(),
+                "was written for another game or method than the run's config",
+            )
+            .into());
+        }
+        train::Trainer::resume(cfg, &game, device, &theta, visits.as_deref(), history, snap)
+            .map_err(|e| match e {
+                // Keep the type (exit status 2) and name the file once.
+                Error::Invalid { msg, .. } => Error::invalid(ck_path.display().to_string(), msg),
+                other => other,
+            })?
+    } else {
+        let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
+        w("config.toml", cfg.to_toml().as_bytes())?;
+        train::Trainer::new(cfg, &game, device)?
+    };
+    let pb = bar(
+        cli,
+        cfg.learn.transitions,
+        &format!("train {}", cfg.learn.method.name()),
+    );
+    let total = cfg.learn.transitions;
+    let every = cfg.learn.checkpoint_every;
+    let stop = interrupt::requested;
+    while trainer.t() < total {
+        let next = if every == 0 {
+            total
+        } else {
+            (trainer.t() / every + 1) * every
+        };
+        if let Err(e) = trainer.run(next, &mut |d, _| pb.set_position(d), &stop) {
+            // The last periodic checkpoint, if any, stays: it holds finite values.
+            pb.finish_and_clear();
+            let kept = if ck_path.exists() {
+                format!("; the last checkpoint ({}) is kept", ck_path.display())
+            } else {
+                String::new()
+            };
+            return Err(anyhow::anyhow!(e).context(format!("{}{kept}", dir.display())));
+        }
+        if stop() || trainer.t() < total {
+            let (theta, visits, snap) = trainer.snapshot();
+            let header = header_of(cfg, &game, &trainer.history, trainer.t(), Some(snap));
+            checkpoint::write_atomic(
+                &ck_path,
+                &checkpoint::encode(&header, &theta, visits.as_deref(), &trainer.history),
+            )?;
+            write_curve(dir, &trainer.curve)?;
+        }
+        if stop() {
+            pb.finish_and_clear();
+            return Err(Interrupted(format!(
+                "interrupted after {} transitions; checkpoint written; go on with: caql train --resume {}",
+                trainer.t(),
+                dir.display()
+            ))
+            .into());
+        }
+    }
+    let trained = trainer.finish()?;
+    pb.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    write_run(cfg, &game, &trained, dir, wall)?;
+    let _ = std::fs::remove_file(&ck_path);
+    if silent {
+    } else if cli.json {
+        println!(
+            "{}",
+            serde_json::json!({"run": dir, "transitions": trained.transitions, "wall_s": wall, "final": trained.curve.last(),
+                "peak_memory_bytes": peak_memory_bytes(),
+                "estimated_memory_bytes": caql::footprint::training(cfg, caql::footprint::Sizes::new(game.map.cells, game.robots), matches!(device, Device::Gpu(_))).total() as u64})
+        );
+    } else if !cli.quiet {
+        let last = trained.curve.last();
+        println!(
+            "trained {} on {} for {} transitions in {wall:.1}s: total reward {:.0}, {} goals -> {}",
+            cfg.learn.method.name(),
+            game.map.name,
+            trained.transitions,
+            last.map_or(0.0, |r| r.total_reward),
+            last.map_or(0, |r| r.successes),
+            dir.display()
+        );
+    }
+    Ok(trained)
+}
+
+pub(crate) fn header_of(
+    cfg: &Config,
+    game: &TeamGame,
+    history: &caql::abap::history::History,
+    transitions: u64,
+    resume: Option<caql::checkpoint::state::Snapshot>,
+) -> checkpoint::Header {
+    checkpoint::Header {
+        scenario: cfg.game.scenario.clone(),
+        method: cfg.learn.method.name().into(),
+        joint_states: game.joint_states,
+        joint_actions: game.joint_actions,
+        transitions,
+        history_capacity: history.capacity(),
+        metric: history.metric(),
+        plays: history.len(),
+        resume,
+        visits: false,
+    }
+}
+
+pub(crate) fn write_curve(dir: &Path, curve: &[caql::checkpoint::state::CurveRow]) -> Result<()> {
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    let mut jsonl = String::new();
+    for r in curve {
+        csv.serialize(r)?;
+        jsonl.push_str(&serde_json::to_string(r)?);
+        jsonl.push('\n');
+    }
+    checkpoint::write_atomic(&dir.join("curve.csv"), &csv.into_inner().context("csv")?)?;
+    checkpoint::write_atomic(&dir.join("curve.jsonl"), jsonl.as_bytes())?;
+    Ok(())
+}
+
+pub(crate) fn write_run(
+    cfg: &Config,
+    game: &TeamGame,
+    trained: &train::Trained,
+    dir: &Path,
+    wall: f64,
+) -> Result<()> {
+    let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
+    w("config.toml", cfg.to_toml().as_bytes())?;
+    let meta = serde_json::json!({
+        "scenario": cfg.game.scenario, "map": game.map.name, "method": cfg.learn.method.name(), "seed": cfg.learn.seed,
+        "git_revision": git_revision(), "transitions": trained.transitions, "wall_s": wall, "caql_version": env!("CARGO_PKG_VERSION"),
+    });
+    w("run.json", serde_json::to_string_pretty(&meta)?.as_bytes())?;
+    write_curve(dir, &trained.curve)?;
+    let header = header_of(cfg, game, &trained.history, trained.transitions, None);
+    w(
+        "params.bin",
+        &checkpoint::encode(&header, &trained.theta, None, &trained.history),
+    )?;
+    Ok(())
+}
