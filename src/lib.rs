@@ -13,4 +13,5 @@ pub mod learn;
 pub mod model;
 pub mod planning;
 pub mod rng;
+pub mod runs;
 pub mod scenario;

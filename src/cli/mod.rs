@@ -35,7 +35,7 @@ use import::import_cmd;
 use scenarios::scenarios;
 use session::Session;
 use simulate::simulate;
-pub(crate) use train::{Interrupted, claim_run_folder, resumable_overrides, train_run};
+pub(crate) use train::{Interrupted, resumable_overrides, train_run};
 
 /// Runs the command; `Err` carries the message and the exit code.
 pub fn run(args: Cli) -> std::result::Result<(), (String, i32)> {
@@ -149,7 +149,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                     cfg.learn.seed
                 ))
             });
-            claim_run_folder(&dir, *force)?;
+            caql::runs::claim_run_folder(&dir, *force)?;
             train_run(cli, &cfg, &dir, false, false)?;
             Ok(())
         }

@@ -112,7 +112,7 @@ pub fn reproduce(
         )?;
         let mut same_theta = Vec::new();
         if method == Method::Caql {
-            for rule in [Method::NoCoord, Method::Central] {
+            for rule in caql::learn::eval::SAME_THETA_RULES {
                 let st = eval_stats(
                     cli,
                     cfg,

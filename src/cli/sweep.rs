@@ -29,7 +29,6 @@ struct Job {
 }
 
 /// The rules `caql sweep` also judges on each CAQL run's theta and history.
-const SAME_THETA_RULES: [Method; 2] = [Method::NoCoord, Method::Central];
 
 fn shell_quote(s: &str) -> String {
     if s.chars()
@@ -94,7 +93,7 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
                 train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
                 let mut commands = vec![train, eval.clone()];
                 if Method::parse(m) == Some(Method::Caql) {
-                    for rule in SAME_THETA_RULES {
+                    for rule in caql::learn::eval::SAME_THETA_RULES {
                         let mut e = eval.clone();
                         e.extend(["--method".into(), rule.name().into()]);
                         commands.push(e);

@@ -1,58 +1,13 @@
 //! `caql train`: a run folder, trained from a config or resumed from its checkpoint.
 
 use super::*;
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use caql::backend::device::Device;
 use caql::checkpoint;
 use caql::config::{Config, Method};
 use caql::error::Error;
 use caql::learn::train;
-use caql::model::team::TeamGame;
 use std::path::Path;
-
-/// What a run folder holds besides its config.
-pub(crate) const RUN_FILES: [&str; 5] = [
-    "params.bin",
-    "run.json",
-    "curve.csv",
-    "curve.jsonl",
-    "checkpoint.bin",
-];
-
-/// A new run may go into `dir` when it holds no run; with `force`, the old run's files are
-/// removed first, so the folder never pairs a new config with old results.
-pub(crate) fn claim_run_folder(dir: &Path, force: bool) -> Result<()> {
-    let held: Vec<&str> = RUN_FILES
-        .iter()
-        .copied()
-        .filter(|f| dir.join(f).exists())
-        .collect();
-    if held.is_empty() {
-        return Ok(());
-    }
-    if !force {
-        let hint = if held.contains(&"checkpoint.bin") {
-            format!(
-                "go on with --resume {}, or pass --force to replace it",
-                dir.display()
-            )
-        } else {
-            "pass --force to replace it".into()
-        };
-        bail!(Usage(format!(
-            "{}: holds a run ({}); {hint}",
-            dir.display(),
-            held.join(", ")
-        )));
-    }
-    for f in held.iter().chain(&["config.toml"]) {
-        let p = dir.join(f);
-        if p.exists() {
-            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
-        }
-    }
-    Ok(())
-}
 
 /// The overrides a resumed run can honour: those that change nothing its checkpoint holds.
 pub(crate) fn resumable_overrides(set: &[String]) -> Result<()> {
@@ -101,7 +56,14 @@ pub(crate) fn train_run(
     let ck_path = dir.join("checkpoint.bin");
     if cfg.learn.method == Method::Qmdp {
         let trained = train::train(cfg, &game, device, &mut |_, _| {})?;
-        write_run(cfg, &game, &trained, dir, started.elapsed().as_secs_f64())?;
+        caql::runs::write_run(
+            cfg,
+            &game,
+            &trained,
+            dir,
+            started.elapsed().as_secs_f64(),
+            &git_revision(),
+        )?;
         return Ok(trained);
     }
     let mut trainer = if resume {
@@ -161,12 +123,13 @@ pub(crate) fn train_run(
         }
         if stop() || trainer.t() < total {
             let (theta, visits, snap) = trainer.snapshot();
-            let header = header_of(cfg, &game, &trainer.history, trainer.t(), Some(snap));
+            let header =
+                caql::runs::header_of(cfg, &game, &trainer.history, trainer.t(), Some(snap));
             checkpoint::write_atomic(
                 &ck_path,
                 &checkpoint::encode(&header, &theta, visits.as_deref(), &trainer.history),
             )?;
-            write_curve(dir, &trainer.curve)?;
+            caql::runs::write_curve(dir, &trainer.curve)?;
         }
         if stop() {
             pb.finish_and_clear();
@@ -181,7 +144,7 @@ pub(crate) fn train_run(
     let trained = trainer.finish()?;
     pb.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
-    write_run(cfg, &game, &trained, dir, wall)?;
+    caql::runs::write_run(cfg, &game, &trained, dir, wall, &git_revision())?;
     let _ = std::fs::remove_file(&ck_path);
     if silent {
     } else if cli.json {
@@ -204,61 +167,4 @@ pub(crate) fn train_run(
         );
     }
     Ok(trained)
-}
-
-pub(crate) fn header_of(
-    cfg: &Config,
-    game: &TeamGame,
-    history: &caql::abap::history::History,
-    transitions: u64,
-    resume: Option<caql::checkpoint::state::Snapshot>,
-) -> checkpoint::Header {
-    checkpoint::Header {
-        scenario: cfg.game.scenario.clone(),
-        method: cfg.learn.method.name().into(),
-        joint_states: game.joint_states,
-        joint_actions: game.joint_actions,
-        transitions,
-        history_capacity: history.capacity(),
-        metric: history.metric(),
-        plays: history.len(),
-        resume,
-        visits: false,
-    }
-}
-
-pub(crate) fn write_curve(dir: &Path, curve: &[caql::checkpoint::state::CurveRow]) -> Result<()> {
-    let mut csv = csv::Writer::from_writer(Vec::new());
-    let mut jsonl = String::new();
-    for r in curve {
-        csv.serialize(r)?;
-        jsonl.push_str(&serde_json::to_string(r)?);
-        jsonl.push('\n');
-    }
-    checkpoint::write_atomic(&dir.join("curve.csv"), &csv.into_inner().context("csv")?)?;
-    checkpoint::write_atomic(&dir.join("curve.jsonl"), jsonl.as_bytes())?;
-    Ok(())
-}
-
-pub(crate) fn write_run(
-    cfg: &Config,
-    game: &TeamGame,
-    trained: &train::Trained,
-    dir: &Path,
-    wall: f64,
-) -> Result<()> {
-    let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
-    w("config.toml", cfg.to_toml().as_bytes())?;
-    let meta = serde_json::json!({
-        "scenario": cfg.game.scenario, "map": game.map.name, "method": cfg.learn.method.name(), "seed": cfg.learn.seed,
-        "git_revision": git_revision(), "transitions": trained.transitions, "wall_s": wall, "caql_version": env!("CARGO_PKG_VERSION"),
-    });
-    w("run.json", serde_json::to_string_pretty(&meta)?.as_bytes())?;
-    write_curve(dir, &trained.curve)?;
-    let header = header_of(cfg, game, &trained.history, trained.transitions, None);
-    w(
-        "params.bin",
-        &checkpoint::encode(&header, &trained.theta, None, &trained.history),
-    )?;
-    Ok(())
 }

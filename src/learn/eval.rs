@@ -29,6 +29,10 @@ pub struct EvalStats {
     pub stalled_failures: f64,
 }
 
+/// The rules that judge CAQL's own theta, history and D_t beside ABAP in `reproduce` and
+/// `sweep`: what coordination is worth, apart from what learning produced.
+pub const SAME_THETA_RULES: [Method; 2] = [Method::NoCoord, Method::Central];
+
 /// How long a failed trial must sit in one joint state, at the end, to count as stalled.
 pub const STALL_STEPS: usize = 30;
 

@@ -570,14 +570,12 @@ fn a_gpu_backend_split_into_chunks_steps_like_the_cpu_backend() {
     for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
         for step in [StepSize::Schedule { alpha: 0.1 }, visits] {
             let mut cpu = CpuBackend::new(g.clone(), 37);
-            let mut dev = caql::backend::gpu::backend::GpuBackend::with_chunk_limit(
-                gpu.clone(),
-                g.clone(),
-                37,
-                8,
-            )
-            .unwrap();
-            assert!(dev.describe().contains("5 chunks"), "{}", dev.describe());
+            // An adapter that binds theta and 16 beliefs at most: 37 environments in 3 chunks.
+            let small =
+                Arc::new(gpu.with_binding_cap((g.joint_states * g.joint_actions * 4) as u64));
+            let mut dev =
+                caql::backend::gpu::backend::GpuBackend::new(small, g.clone(), 37).unwrap();
+            assert!(dev.describe().contains("3 chunks"), "{}", dev.describe());
             let (want, _) = drive(&mut cpu, &g, 12, 4, form, step);
             let (got, _) = drive(&mut dev, &g, 12, 4, form, step);
             close(

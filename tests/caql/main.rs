@@ -65,6 +65,7 @@ mod bap_games;
 mod belief;
 mod cli;
 mod config;
+mod conformance;
 mod fuzz;
 mod generator;
 mod gpu_kernels;

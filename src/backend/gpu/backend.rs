@@ -194,17 +194,9 @@ fn init(device: &wgpu::Device, label: &str, bytes: &[u8]) -> wgpu::Buffer {
 }
 
 impl GpuBackend {
+    /// Environments are split into chunks whose beliefs fit the device's largest binding (and
+    /// at most `MAX_CHUNK_ENVS`).
     pub fn new(gpu: Arc<Gpu>, game: Arc<TeamGame>, envs: usize) -> Result<GpuBackend> {
-        GpuBackend::with_chunk_limit(gpu, game, envs, MAX_CHUNK_ENVS)
-    }
-
-    /// `new`, with at most `chunk_limit` environments per chunk (tests split small runs).
-    pub fn with_chunk_limit(
-        gpu: Arc<Gpu>,
-        game: Arc<TeamGame>,
-        envs: usize,
-        chunk_limit: usize,
-    ) -> Result<GpuBackend> {
         if envs == 0 {
             return Err(Error::invalid("learn.envs", "must be at least 1"));
         }
@@ -219,9 +211,7 @@ impl GpuBackend {
             )));
         }
         let belief_bytes = (j * 4) as u64;
-        let per_chunk = ((binding_cap / belief_bytes) as usize)
-            .min(MAX_CHUNK_ENVS)
-            .min(chunk_limit.max(1));
+        let per_chunk = ((binding_cap / belief_bytes) as usize).min(MAX_CHUNK_ENVS);
         if per_chunk == 0 {
             return Err(Error::Device(
                 "one belief is larger than this adapter binds".into(),
@@ -714,10 +704,13 @@ impl Backend for GpuBackend {
         coeff: &[f32],
         target: &[f32],
     ) {
-        // The actions buffer already holds this step's actions (written by `filter`).
         debug_assert_eq!(actions.len(), self.envs_total());
         for c in &mut self.chunks {
             let r = c.first..c.first + c.envs;
+            // Usually what `filter` wrote already; the trait lets them differ.
+            self.gpu
+                .queue
+                .write_buffer(&c.actions, 0, bytemuck::cast_slice(&actions[r.clone()]));
             self.gpu
                 .queue
                 .write_buffer(&c.coeff, 0, bytemuck::cast_slice(&coeff[r.clone()]));

@@ -174,6 +174,19 @@ impl Gpu {
         }))
     }
 
+    /// The same device and queue, treated as binding at most `bytes` per buffer: an adapter
+    /// with smaller limits, whose backends split their environments into more chunks.
+    pub fn with_binding_cap(&self, bytes: u64) -> Gpu {
+        let mut limits = self.limits.clone();
+        limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(bytes);
+        Gpu {
+            device: self.device.clone(),
+            queue: self.queue.clone(),
+            info: self.info.clone(),
+            limits,
+        }
+    }
+
     pub fn describe(&self) -> String {
         format!(
             "{} ({:?}, {:?})",
