@@ -37,6 +37,7 @@ pub(crate) enum Cmd {
     /// Run a random team and print reward, collisions and the belief step by step.
     Simulate {
         scenario: String,
+        /// Steps to print (at most 1 000 000).
         #[arg(long, default_value_t = 20)]
         steps: usize,
         #[arg(long, default_value_t = 1)]
@@ -148,6 +149,7 @@ pub(crate) enum Cmd {
     Bench {
         #[arg(long, value_delimiter = ',', default_value = "mit")]
         scenarios: Vec<String>,
+        /// Numbers of environments, comma-separated (each at most 65 536).
         #[arg(long, value_delimiter = ',', default_value = "1,16,256,4096")]
         envs: Vec<usize>,
         /// Measured time per figure.

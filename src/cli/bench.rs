@@ -21,6 +21,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
+/// The largest E a bench measures: one step of more would outlast any `--seconds`.
+pub const MAX_ENVS: usize = 65_536;
+
 pub struct BenchArgs {
     pub scenarios: Vec<String>,
     pub envs: Vec<usize>,
@@ -341,8 +344,8 @@ fn kernel_rates(g: &Gpu, game: &TeamGame, e: usize) -> Value {
 
 pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
     for &e in &a.envs {
-        if e == 0 || e > 1 << 20 {
-            return Err(Error::invalid("--envs", format!("{e} is outside 1..=1048576")).into());
+        if e == 0 || e > MAX_ENVS {
+            return Err(Error::invalid("--envs", format!("{e} is outside 1..={MAX_ENVS}")).into());
         }
     }
     if !(a.seconds > 0.0 && a.seconds <= 600.0) {

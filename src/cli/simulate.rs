@@ -10,6 +10,9 @@ use caql::rng::Stream;
 use caql::scenario;
 use std::sync::Arc;
 
+/// The most steps `caql simulate` prints.
+pub(crate) const MAX_STEPS: usize = 1_000_000;
+
 pub(crate) fn simulate(
     cli: &Session,
     name: &str,
@@ -18,6 +21,15 @@ pub(crate) fn simulate(
     robots: usize,
     sensing: &str,
 ) -> Result<()> {
+    if steps == 0 || steps > MAX_STEPS {
+        return Err(
+            Error::invalid("--steps", format!("must be 1..={MAX_STEPS}, not {steps}")).into(),
+        );
+    }
+    let max = caql::model::team::MAX_ROBOTS;
+    if robots == 0 || robots > max {
+        return Err(Error::invalid("--robots", format!("must be 1..={max}, not {robots}")).into());
+    }
     let map = scenario::load_map(name)?;
     let sensing = if sensing == "onboard" {
         Sensing::Onboard

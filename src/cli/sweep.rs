@@ -54,8 +54,15 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     if a.seeds.is_empty() || a.scenarios.is_empty() || a.methods.is_empty() {
         return Err(Usage("give at least one scenario, method and seed".into()).into());
     }
-    if a.jobs == Some(0) {
-        return Err(Error::invalid("--jobs", "must be at least 1").into());
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    if let Some(j) = a.jobs
+        && (j == 0 || j > 4 * cores)
+    {
+        return Err(Error::invalid(
+            "--jobs",
+            format!("must be 1..={} (4 per core), not {j}", 4 * cores),
+        )
+        .into());
     }
     // Every run's config must parse before anything starts.
     let configs = a.out.join("configs");

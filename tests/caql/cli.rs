@@ -298,6 +298,19 @@ fn bad_input_second_pass_messages() {
         (vec!["eval"], "<RUN>"),
         (vec!["--threads", "100000", "show", "isr"], "--threads"),
         (
+            vec!["simulate", "isr", "--steps", "100000000000"],
+            "--steps",
+        ),
+        (vec!["simulate", "isr", "--robots", "0"], "--robots"),
+        (
+            vec!["sweep", "--jobs", "100000", "--scenarios", "isr"],
+            "--jobs",
+        ),
+        (
+            vec!["bench", "--envs", "1048576", "--seconds", "0.1"],
+            "--envs",
+        ),
+        (
             vec!["train", "configs/isr.toml", "--set", "learn.transitions=0"],
             "learn.transitions",
         ),
