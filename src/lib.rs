@@ -7,6 +7,7 @@ pub mod belief;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod experiment;
 pub mod footprint;
 pub mod kernels;
 pub mod learn;

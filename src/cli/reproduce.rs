@@ -5,7 +5,7 @@ use super::plot::{Series, draw_both};
 use super::{Session, bar_forced, device, eval_stats, game_of, train_run};
 use anyhow::Result;
 use caql::backend::device::Device;
-use caql::config::{Config, Method};
+use caql::config::Method;
 use caql::error::Error;
 use caql::scenario;
 use indicatif::ProgressBar;
@@ -20,12 +20,6 @@ const QUICK: [&str; 3] = [
     "eval.horizon=100",
 ];
 
-/// One (scenario, method) pair: trained, then evaluated.
-struct Job {
-    sc: &'static scenario::Scenario,
-    method: Method,
-    cfg: Config,
-}
 
 struct Done {
     stats: caql::learn::eval::EvalStats,
@@ -44,35 +38,31 @@ pub fn reproduce(
     only: &[String],
     extra: &[String],
 ) -> Result<()> {
-    for id in only {
-        if scenario::find(id).is_none() {
-            return Err(Error::invalid("--scenarios", format!("unknown scenario '{id}'")).into());
-        }
-    }
-    if extra
-        .iter()
-        .any(|kv| kv.trim_start().starts_with("learn.method"))
-    {
-        return Err(Error::invalid("--set learn.method", "reproduce runs every method").into());
-    }
     // Every config must parse before anything starts.
-    let mut jobs = Vec::new();
-    for sc in &scenario::SCENARIOS {
-        if !only.is_empty() && !only.iter().any(|o| o == sc.id) {
-            continue;
+    let ids: Vec<String> = if only.is_empty() {
+        scenario::SCENARIOS.iter().map(|s| s.id.to_string()).collect()
+    } else {
+        for id in only {
+            if scenario::find(id).is_none() {
+                return Err(
+                    Error::invalid("--scenarios", format!("unknown scenario '{id}'")).into(),
+                );
+            }
         }
-        for method in Method::ALL {
-            let mut set: Vec<String> = if quick {
-                QUICK.iter().map(|s| s.to_string()).collect()
-            } else {
-                Vec::new()
-            };
-            set.extend(extra.iter().cloned());
-            set.push(format!("learn.method=\"{}\"", method.name()));
-            let cfg = Config::from_text(Some(sc.config), &format!("configs/{}.toml", sc.id), &set)?;
-            jobs.push(Job { sc, method, cfg });
-        }
-    }
+        // Table I's order, whatever the order given.
+        scenario::SCENARIOS
+            .iter()
+            .filter(|s| only.iter().any(|o| o == s.id))
+            .map(|s| s.id.to_string())
+            .collect()
+    };
+    let mut set: Vec<String> = if quick {
+        QUICK.iter().map(|s| s.to_string()).collect()
+    } else {
+        Vec::new()
+    };
+    set.extend(extra.iter().cloned());
+    let jobs = caql::experiment::plan(&ids, &Method::ALL, None, &set)?;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let started = std::time::Instant::now();
     // On the CPU the jobs run side by side, one per worker thread: each job's own parallel
@@ -92,13 +82,13 @@ pub fn reproduce(
             pb.println(line);
         }
     };
-    let run = |job: &Job| -> Result<Done> {
-        let (sc, method, cfg) = (job.sc, job.method, &job.cfg);
+    let run = |job: &caql::experiment::Job| -> Result<Done> {
+        let (sc, method, cfg) = (job.scenario, job.method, &job.cfg);
         let game = game_of(cfg)?;
         let t0 = std::time::Instant::now();
         let run_dir = out
             .join("runs")
-            .join(format!("{}-{}", sc.id, method.name()));
+            .join(job.name());
         let trained = train_run(cli, cfg, &run_dir, true, false)?;
         let train_s = t0.elapsed().as_secs_f64();
         let stats = eval_stats(
@@ -161,7 +151,7 @@ pub fn reproduce(
         .chunks(Method::ALL.len())
         .zip(done.chunks(Method::ALL.len()))
     {
-        let sc = group[0].sc;
+        let sc = group[0].scenario;
         let mut table = serde_json::Map::new();
         let mut series = Vec::new();
         for (job, d) in group.iter().zip(results) {
@@ -204,12 +194,8 @@ pub fn reproduce(
 
 /// "return ± std (success %)" of one `EvalStats` as JSON.
 fn stats_cell(st: &serde_json::Value) -> String {
-    format!(
-        "{:.3} ± {:.3} ({:.2}%)",
-        st["mean_return"].as_f64().unwrap_or(f64::NAN),
-        st["std_return"].as_f64().unwrap_or(f64::NAN),
-        100.0 * st["success"].as_f64().unwrap_or(f64::NAN)
-    )
+    let get = |k: &str| st[k].as_f64().unwrap_or(f64::NAN);
+    caql::experiment::cell(get("mean_return"), get("std_return"), get("success"))
 }
 
 fn table_md(doc: &serde_json::Value) -> String {

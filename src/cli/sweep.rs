@@ -3,7 +3,7 @@
 
 use super::{Session, Usage, bar};
 use anyhow::Result;
-use caql::config::{Config, Method};
+use caql::config::Method;
 use caql::error::Error;
 use caql::scenario;
 use std::collections::BTreeMap;
@@ -65,50 +65,46 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
         .into());
     }
     // Every run's config must parse before anything starts.
+    let methods: Vec<Method> = a.methods.iter().filter_map(|m| Method::parse(m)).collect();
+    let plan = caql::experiment::plan(&a.scenarios, &methods, Some(&a.seeds), &a.set)?;
     let configs = a.out.join("configs");
-    for s in &a.scenarios {
-        let sc = scenario::find(s).unwrap();
-        let path = configs.join(format!("{s}.toml"));
-        Config::from_text(Some(sc.config), &path.display().to_string(), &a.set)?;
-    }
     std::fs::create_dir_all(&configs).map_err(|e| Error::io(&configs, e))?;
     let exe = std::env::current_exe()?.display().to_string();
     let mut jobs = Vec::new();
-    for s in &a.scenarios {
-        let sc = scenario::find(s).unwrap();
-        let path = configs.join(format!("{s}.toml"));
-        caql::checkpoint::write_atomic(&path, sc.config.as_bytes())?;
-        for m in &a.methods {
-            for seed in &a.seeds {
-                let dir = a.out.join(format!("{s}-{m}-s{seed}"));
-                let mut train = vec![
-                    exe.clone(),
-                    "--quiet".into(),
-                    "--backend".into(),
-                    cli.backend.name().into(),
-                ];
-                let mut eval = train.clone();
-                eval.extend(["eval".into(), dir.display().to_string()]);
-                train.extend(["train".into(), path.display().to_string()]);
-                for kv in a.set.iter().cloned().chain([
-                    format!("learn.method=\"{m}\""),
-                    format!("learn.seed={seed}"),
-                ]) {
-                    train.extend(["--set".into(), kv]);
-                }
-                // The sweep owns its folder: a rerun replaces its runs.
-                train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
-                let mut commands = vec![train, eval.clone()];
-                if Method::parse(m) == Some(Method::Caql) {
-                    for rule in caql::learn::eval::SAME_THETA_RULES {
-                        let mut e = eval.clone();
-                        e.extend(["--method".into(), rule.name().into()]);
-                        commands.push(e);
-                    }
-                }
-                jobs.push(Job { dir, commands });
+    let mut written: Vec<&str> = Vec::new();
+    for job in &plan {
+        let sc = job.scenario;
+        if !written.contains(&sc.id) {
+            caql::checkpoint::write_atomic(&configs.join(format!("{}.toml", sc.id)), sc.config.as_bytes())?;
+            written.push(sc.id);
+        }
+    }
+    for job in &plan {
+        let path = configs.join(format!("{}.toml", job.scenario.id));
+        let dir = a.out.join(job.name());
+        let mut train = vec![
+            exe.clone(),
+            "--quiet".into(),
+            "--backend".into(),
+            cli.backend.name().into(),
+        ];
+        let mut eval = train.clone();
+        eval.extend(["eval".into(), dir.display().to_string()]);
+        train.extend(["train".into(), path.display().to_string()]);
+        for kv in &job.overrides {
+            train.extend(["--set".into(), kv.clone()]);
+        }
+        // The sweep owns its folder: a rerun replaces its runs.
+        train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
+        let mut commands = vec![train, eval.clone()];
+        if job.method == Method::Caql {
+            for rule in caql::learn::eval::SAME_THETA_RULES {
+                let mut e = eval.clone();
+                e.extend(["--method".into(), rule.name().into()]);
+                commands.push(e);
             }
         }
+        jobs.push(Job { dir, commands });
     }
     if a.slurm {
         let line = |v: &[String]| {
