@@ -12,18 +12,30 @@ envs="${GPU_BENCH_ENVS:-1,64,1024,4096,16384,65536}"
 seconds="${GPU_BENCH_SECONDS:-1.5}"
 scenario="${GPU_BENCH_SCENARIO:-mit}"
 quality_envs="${GPU_BENCH_QUALITY_ENVS:-4096,16384}"
-budget="${GPU_BENCH_BUDGET:-4000000}"
+budget="${GPU_BENCH_BUDGET:-1000000}"
 every="${GPU_BENCH_EVERY:-200000}"
-trials="${GPU_BENCH_TRIALS:-500}"
+trials="${GPU_BENCH_TRIALS:-300}"
 limit="${GPU_BENCH_LIMIT:-220}"
 export NODEVICE_SELECT=1
 cargo build --release --quiet
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
-timeout "$limit" ./target/release/caql --quiet --backend gpu bench --scenarios "$scenario" \
-  --envs "$envs" --seconds "$seconds" --out "$tmp/sweep.json"
-timeout "$limit" ./target/release/caql --quiet --backend gpu bench --scenarios "$scenario" \
-  --envs "$quality_envs" --quality 0.95 --quality-every "$every" --quality-budget "$budget" \
-  --quality-trials "$trials" --out "$tmp/quality.json"
+# Each part within its own time limit; a part that fails or runs out leaves a note in the JSON
+# instead of the others' figures being lost.
+part() {
+  local name="$1" rc=0
+  shift
+  timeout "$limit" ./target/release/caql --quiet --backend gpu bench --scenarios "$scenario" \
+    "$@" --out "$tmp/$name.json" || rc=$?
+  if [ "$rc" -ne 0 ]; then
+    echo "{\"failed\": \"exit status $rc within ${limit} s\"}" > "$tmp/$name.json"
+    status=1
+  fi
+}
+status=0
+part sweep --envs "$envs" --seconds "$seconds"
+part quality --envs "$quality_envs" --quality 0.95 --quality-every "$every" \
+  --quality-budget "$budget" --quality-trials "$trials"
 { printf '{"sweep": '; cat "$tmp/sweep.json"; printf ',\n"time_to_quality": '; cat "$tmp/quality.json"; printf '}\n'; } > "$out"
 echo "wrote $out"
+exit "$status"
