@@ -20,7 +20,6 @@ const QUICK: [&str; 3] = [
     "eval.horizon=100",
 ];
 
-
 struct Done {
     stats: caql::learn::eval::EvalStats,
     /// CAQL's run only: No-Coord's and Central's rules on CAQL's own theta and D_t, which
@@ -40,7 +39,10 @@ pub fn reproduce(
 ) -> Result<()> {
     // Every config must parse before anything starts.
     let ids: Vec<String> = if only.is_empty() {
-        scenario::SCENARIOS.iter().map(|s| s.id.to_string()).collect()
+        scenario::SCENARIOS
+            .iter()
+            .map(|s| s.id.to_string())
+            .collect()
     } else {
         for id in only {
             if scenario::find(id).is_none() {
@@ -86,9 +88,7 @@ pub fn reproduce(
         let (sc, method, cfg) = (job.scenario, job.method, &job.cfg);
         let game = game_of(cfg)?;
         let t0 = std::time::Instant::now();
-        let run_dir = out
-            .join("runs")
-            .join(job.name());
+        let run_dir = out.join("runs").join(job.name());
         let trained = train_run(cli, cfg, &run_dir, true, false)?;
         let train_s = t0.elapsed().as_secs_f64();
         let stats = eval_stats(

@@ -75,7 +75,10 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     for job in &plan {
         let sc = job.scenario;
         if !written.contains(&sc.id) {
-            caql::checkpoint::write_atomic(&configs.join(format!("{}.toml", sc.id)), sc.config.as_bytes())?;
+            caql::checkpoint::write_atomic(
+                &configs.join(format!("{}.toml", sc.id)),
+                sc.config.as_bytes(),
+            )?;
             written.push(sc.id);
         }
     }
