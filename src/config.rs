@@ -297,9 +297,8 @@ impl Config {
             overridden.push(key.to_string());
         }
         let cfg = typed(&value, &origin)?;
-        if let Err((key, msg)) = cfg.check_values() {
+        if let Err((keys, msg)) = cfg.check_values() {
             // A rule over several keys (as "k <= m/(N+2)") names the last one overridden.
-            let keys: Vec<&str> = key.split(" with ").collect();
             return Err(
                 match overridden.iter().rev().find(|k| keys.contains(&k.as_str())) {
                     Some(k) => Error::invalid(format!("--set {k}"), msg),
@@ -310,9 +309,10 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Range checks: the first value out of range, as (key, what is wrong).
-    fn check_values(&self) -> std::result::Result<(), (&'static str, String)> {
-        let bad = |key: &'static str, msg: String| Err((key, msg));
+    /// Range checks: the first value out of range, as (the keys it involves, the main one
+    /// first; what is wrong).
+    fn check_values(&self) -> std::result::Result<(), (Vec<&'static str>, String)> {
+        let bad = |key: &'static str, msg: String| Err((vec![key], msg));
         if self.game.robots == 0 || self.game.robots > crate::model::team::MAX_ROBOTS {
             return bad(
                 "game.robots",
@@ -410,7 +410,7 @@ impl Config {
             return bad("abap.m", "must be at least 1".into());
         }
         if let Err(msg) = crate::abap::bap::check_k(self.abap.k, self.abap.m, self.game.robots) {
-            return bad("abap.k with abap.m with game.robots", msg);
+            return Err((vec!["abap.k", "abap.m", "game.robots"], msg));
         }
         Ok(())
     }

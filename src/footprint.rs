@@ -20,8 +20,8 @@ pub const SPARSE_ENTRIES: u128 = 512;
 pub const BASE: u128 = 12 << 20;
 /// Operations of the relaxed start's value iteration beyond which it is refused as too slow.
 pub const MAX_RELAXED_WORK: u128 = 2_000_000_000_000;
-/// Sweeps the value iteration takes at most.
-const SWEEPS: u128 = 2000;
+/// Sweeps the value iteration takes to 1e-6 at gamma = 0.95 (about log(1e-6) / log(0.95)).
+const SWEEPS: u128 = 270;
 
 /// The sizes an estimate needs, known before the game is built.
 #[derive(Debug, Clone, Copy)]
@@ -174,7 +174,7 @@ pub fn evaluation(cfg: &Config, s: Sizes, plays: usize, gpu: bool) -> Footprint 
 /// Refuses a relaxed start whose value iteration would run far longer than learning itself.
 pub fn check_relaxed_work(s: Sizes) -> Result<()> {
     let moves = 3u128.pow(s.robots);
-    let work = s.table().saturating_mul(moves).saturating_mul(SWEEPS / 8);
+    let work = s.table().saturating_mul(moves).saturating_mul(SWEEPS);
     if work > MAX_RELAXED_WORK {
         return Err(Error::invalid(
             "learn.init",

@@ -278,7 +278,8 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
                 "a stored play's key holds the probability {p}, outside [0, 1]"
             )));
         }
-        if time > header.transitions.saturating_add(1 << 32) {
+        // A play is stamped with the transitions before its step, so before the file's count.
+        if time > header.transitions {
             return Err(bad(format!(
                 "a stored play's time {time} lies past the file's {} transitions",
                 header.transitions

@@ -208,8 +208,8 @@ fn train_step(
     let done = vec![false; e];
     let mut rewards = vec![0.0; e];
     // Warm up until the environments have left their common start (episodes of different
-    // lengths desynchronise them, as in a long run) and the history is full: up to 200 steps,
-    // within the measured time again.
+    // lengths desynchronise them, as in a long run) and the history is full: 200 steps or the
+    // steps that fill it, whichever is more, cut at the measured time again.
     let warm = (cfg.history_capacity().div_ceil(e) as u64).max(200);
     let warm_until = Instant::now();
     let mut t = 0u64;

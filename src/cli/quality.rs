@@ -51,7 +51,7 @@ pub fn time_to_quality(dev: &Device, scenario: &str, e: usize, q: &QualityArgs) 
         let next = (trainer.t() / q.every + 1) * q.every;
         let clock = Instant::now();
         trainer.run(next.min(q.budget), &mut |_, _| {}, &|| false)?;
-        let (theta, _, _) = trainer.snapshot();
+        let theta = trainer.theta();
         trained_s += clock.elapsed().as_secs_f64();
         let s = eval::evaluate(
             &cfg,

@@ -58,6 +58,8 @@ pub struct Envs {
     /// and each query's answer.
     first_of: HashMap<KeyBits, u32>,
     query_of: Vec<u32>,
+    /// The environment that asks each distinct query.
+    queries: Vec<usize>,
     answers: Vec<Vec<(u32, u64)>>,
     in_d: Vec<bool>,
     skip: Vec<bool>,
@@ -97,6 +99,7 @@ impl Envs {
             near: vec![Vec::new(); e],
             first_of: HashMap::new(),
             query_of: Vec::new(),
+            queries: Vec::new(),
             answers: Vec::new(),
             in_d: vec![false; game.joint_actions],
             skip: vec![false; e],
@@ -124,10 +127,10 @@ impl Envs {
     /// equal answers, so each distinct key is searched once (every environment just reset
     /// asks with the initial belief's key), and the distinct searches run on every core.
     fn nearest_plays(&mut self, history: &History, m: usize, done: &[bool]) {
-        let (first, of) = (&mut self.first_of, &mut self.query_of);
+        let (first, of, queries) = (&mut self.first_of, &mut self.query_of, &mut self.queries);
         first.clear();
         of.clear();
-        let mut queries: Vec<usize> = Vec::new();
+        queries.clear();
         for (e, k) in self.keys.iter().enumerate() {
             if done[e] {
                 of.push(u32::MAX);

@@ -194,6 +194,11 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
+    /// theta as it stands (between steps).
+    pub fn theta(&mut self) -> Vec<f32> {
+        self.envs.backend.theta()
+    }
+
     /// theta, the visit counts (when the step size counts visits) and the saved state, between
     /// steps.
     pub fn snapshot(&mut self) -> (Vec<f32>, Option<Vec<f32>>, Snapshot) {

@@ -143,8 +143,11 @@ struct Chunk {
 }
 
 pub struct GpuBackend {
-    /// The first device fault seen (see `read_back`).
-    fault: std::sync::Mutex<Option<String>>,
+    /// The first device fault seen (see `read_back`); shared with the map callbacks.
+    fault: Arc<std::sync::Mutex<Option<String>>>,
+    /// The joint actions last written to the device (by `filter`), so that `learn` writes them
+    /// again only when it is given others.
+    sent_actions: Vec<u32>,
     gpu: Arc<Gpu>,
     game: Arc<TeamGame>,
     kernels: Kernels,
@@ -156,7 +159,8 @@ pub struct GpuBackend {
     theta_read: wgpu::Buffer,
     /// Index of the current belief buffer.
     cur: usize,
-    pending_learn: Option<UpdateForm>,
+    /// An update waits for the next submission.
+    pending_learn: bool,
     pending_reset: Vec<u32>,
     any_reset: bool,
     host_u32: Vec<u32>,
@@ -343,9 +347,10 @@ impl GpuBackend {
             theta,
             visits,
             theta_read,
-            fault: std::sync::Mutex::new(None),
+            fault: Arc::new(std::sync::Mutex::new(None)),
+            sent_actions: Vec::new(),
             cur: 0,
-            pending_learn: None,
+            pending_learn: false,
             pending_reset: vec![1; envs],
             any_reset: true,
             host_u32: Vec::new(),
@@ -399,7 +404,7 @@ impl GpuBackend {
 
     /// Records the deferred update and resets at the head of `pass`.
     fn encode_pending(&mut self, pass: &mut wgpu::ComputePass) {
-        if self.pending_learn.take().is_some() {
+        if std::mem::take(&mut self.pending_learn) {
             pass.set_pipeline(&self.kernels.update.pipelines[0]);
             for c in &self.chunks {
                 pass.set_bind_group(0, &c.update[1 - self.cur], &[]);
@@ -431,7 +436,7 @@ impl GpuBackend {
 
     /// Submits whatever is deferred.
     fn flush(&mut self) {
-        if self.pending_learn.is_none() && !self.any_reset {
+        if !self.pending_learn && !self.any_reset {
             return;
         }
         self.write_params();
@@ -447,42 +452,33 @@ impl GpuBackend {
     /// A failed map or a lost device is recorded in `fault` (the trait's `fault` reports it and
     /// the step stops); `take` then sees nothing and the caller's buffers keep their contents.
     fn read_back(&self, buffers: &[&wgpu::Buffer], mut take: impl FnMut(usize, &[u8])) {
-        if self.fault.lock().is_ok_and(|f| f.is_some()) {
+        if self.fault().is_some() {
             return;
         }
-        let failed = Arc::new(std::sync::Mutex::new(None::<String>));
         for b in buffers {
-            let failed = failed.clone();
+            let fault = self.fault.clone();
             b.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-                if let Err(e) = r
-                    && let Ok(mut f) = failed.lock()
-                {
-                    *f = Some(format!("a GPU readback failed: {e}"));
+                if let Err(e) = r {
+                    record(&fault, format!("a GPU readback failed: {e}"));
                 }
             });
         }
-        let polled = self.gpu.device.poll(wgpu::PollType::Wait {
+        if let Err(e) = self.gpu.device.poll(wgpu::PollType::Wait {
             submission_index: None,
             timeout: None,
-        });
-        let mut fault = failed.lock().ok().and_then(|mut f| f.take());
-        if let Err(e) = polled {
-            fault = Some(format!("the GPU device was lost: {e}"));
+        }) {
+            record(&self.fault, format!("the GPU device was lost: {e}"));
         }
-        if let Some(msg) = fault {
-            if let Ok(mut f) = self.fault.lock() {
-                *f = Some(msg);
-            }
+        if self.fault().is_some() {
             return;
         }
         for (i, b) in buffers.iter().enumerate() {
             match b.slice(..).get_mapped_range() {
                 Ok(view) => take(i, &view),
-                Err(e) => {
-                    if let Ok(mut f) = self.fault.lock() {
-                        *f = Some(format!("a GPU readback could not be mapped: {e}"));
-                    }
-                }
+                Err(e) => record(
+                    &self.fault,
+                    format!("a GPU readback could not be mapped: {e}"),
+                ),
             }
             b.unmap();
         }
@@ -492,6 +488,13 @@ impl GpuBackend {
         for c in &mut self.chunks {
             c.params.delta = delta as f32;
         }
+    }
+}
+
+/// Keeps the first fault: later ones follow from it.
+fn record(fault: &std::sync::Mutex<Option<String>>, msg: String) {
+    if let Ok(mut f) = fault.lock() {
+        f.get_or_insert(msg);
     }
 }
 
@@ -618,7 +621,7 @@ impl Backend for GpuBackend {
         q_next: Option<&mut [f32]>,
     ) -> FilterReport {
         // A deferred update reads this step's actions buffer, about to be overwritten.
-        if self.pending_learn.is_some() {
+        if self.pending_learn {
             self.flush();
         }
         let n = self.game.robots;
@@ -640,6 +643,8 @@ impl Backend for GpuBackend {
                 .write_buffer(&c.skip, 0, bytemuck::cast_slice(&flags));
         }
         self.host_u32 = flags;
+        self.sent_actions.clear();
+        self.sent_actions.extend_from_slice(actions);
         self.write_params();
         let next = 1 - self.cur;
         let want_q = q_next.is_some();
@@ -705,12 +710,21 @@ impl Backend for GpuBackend {
         target: &[f32],
     ) {
         debug_assert_eq!(actions.len(), self.envs_total());
+        // Usually what `filter` sent already; the trait lets them differ.
+        let resend = self.sent_actions != actions;
+        if resend {
+            self.sent_actions.clear();
+            self.sent_actions.extend_from_slice(actions);
+        }
         for c in &mut self.chunks {
             let r = c.first..c.first + c.envs;
-            // Usually what `filter` wrote already; the trait lets them differ.
-            self.gpu
-                .queue
-                .write_buffer(&c.actions, 0, bytemuck::cast_slice(&actions[r.clone()]));
+            if resend {
+                self.gpu.queue.write_buffer(
+                    &c.actions,
+                    0,
+                    bytemuck::cast_slice(&actions[r.clone()]),
+                );
+            }
             self.gpu
                 .queue
                 .write_buffer(&c.coeff, 0, bytemuck::cast_slice(&coeff[r.clone()]));
@@ -735,7 +749,7 @@ impl Backend for GpuBackend {
                 } => (1, alpha0, scale, power),
             };
         }
-        self.pending_learn = Some(form);
+        self.pending_learn = true;
     }
 
     fn visits(&mut self) -> Vec<f32> {
