@@ -41,6 +41,111 @@ impl Method {
     }
 }
 
+/// How one robot of a decentralised team picks its own action from the common D_t
+/// (docs/model.md, "Mixed teams"). The belief and theta stay common whatever the rules.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Rule {
+    /// ABAP on the history of joint plays.
+    Caql,
+    /// Its own part of a uniformly drawn member of D_t.
+    NoCoord,
+    /// Its own part of a uniformly drawn maximiser of Q.
+    Greedy,
+    /// A scripted convention: its own part of the lowest-numbered member of D_t.
+    Fixed,
+    /// Its own part of its own favourite member of D_t, the one of highest Q, ties to the
+    /// highest-numbered (`fixed`'s order reversed); it never gives way to a teammate.
+    Stubborn,
+    /// Uniform over its own actions, whatever D_t holds.
+    Random,
+}
+
+impl Rule {
+    pub const ALL: [Rule; 6] = [
+        Rule::Caql,
+        Rule::NoCoord,
+        Rule::Greedy,
+        Rule::Fixed,
+        Rule::Stubborn,
+        Rule::Random,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Rule::Caql => "caql",
+            Rule::NoCoord => "no-coord",
+            Rule::Greedy => "greedy",
+            Rule::Fixed => "fixed",
+            Rule::Stubborn => "stubborn",
+            Rule::Random => "random",
+        }
+    }
+    pub fn parse(s: &str) -> Option<Rule> {
+        Rule::ALL.into_iter().find(|r| r.name() == s)
+    }
+    /// The names, for error messages.
+    pub fn known() -> String {
+        Rule::ALL.map(Rule::name).join(", ")
+    }
+}
+
+/// How a team picks its joint action: one method for every robot (Central and QMDP are one
+/// controller), or a rule per robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Team {
+    All(Method),
+    Rules(Vec<Rule>),
+}
+
+impl Team {
+    /// `caql`, `central`, ... or the rules joined by `+` (`caql+fixed`).
+    pub fn name(&self) -> String {
+        match self {
+            Team::All(m) => m.name().to_string(),
+            Team::Rules(r) => r.iter().map(|r| r.name()).collect::<Vec<_>>().join("+"),
+        }
+    }
+    pub fn parse(s: &str) -> Option<Team> {
+        if let Some(m) = Method::parse(s) {
+            return Some(Team::All(m));
+        }
+        s.split('+')
+            .map(Rule::parse)
+            .collect::<Option<Vec<_>>>()
+            .map(Team::Rules)
+    }
+    /// One controller picks the whole joint action (Central, QMDP).
+    pub fn joint(&self) -> bool {
+        matches!(self, Team::All(Method::Central | Method::Qmdp))
+    }
+    /// Robot `i`'s rule; a joint controller's robots have none.
+    pub fn rule(&self, i: usize) -> Option<Rule> {
+        match self {
+            Team::All(Method::Caql) => Some(Rule::Caql),
+            Team::All(Method::NoCoord) => Some(Rule::NoCoord),
+            Team::All(Method::Greedy) => Some(Rule::Greedy),
+            Team::All(_) => None,
+            Team::Rules(r) => r.get(i).copied(),
+        }
+    }
+    /// Some robot plays ABAP, so the team keeps a history of joint plays.
+    pub fn uses_history(&self) -> bool {
+        match self {
+            Team::All(m) => *m == Method::Caql,
+            Team::Rules(r) => r.contains(&Rule::Caql),
+        }
+    }
+    pub fn is_qmdp(&self) -> bool {
+        *self == Team::All(Method::Qmdp)
+    }
+}
+
+impl From<Method> for Team {
+    fn from(m: Method) -> Team {
+        Team::All(m)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Form {
@@ -159,6 +264,15 @@ fn default_uninformed() -> Uninformed {
     Uninformed::OwnPartOfD
 }
 
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TeamConfig {
+    /// One rule per robot, for training and evaluation; empty: every robot follows
+    /// `learn.method` (or `caql eval --method`).
+    #[serde(default)]
+    pub rules: Vec<Rule>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalConfig {
@@ -186,6 +300,8 @@ pub struct Config {
     pub learn: LearnConfig,
     pub abap: AbapConfig,
     pub eval: EvalConfig,
+    #[serde(default)]
+    pub team: TeamConfig,
     /// Refuse a model whose parameter table and beliefs would pass this many bytes.
     pub memory_limit_bytes: u64,
 }
@@ -239,6 +355,7 @@ impl Default for Config {
                 seed: 1_000_003,
                 history: EvalHistory::Frozen,
             },
+            team: TeamConfig::default(),
             memory_limit_bytes: 8 << 30,
         }
     }
@@ -409,10 +526,39 @@ impl Config {
         if self.abap.m == 0 {
             return bad("abap.m", "must be at least 1".into());
         }
+        let rules = &self.team.rules;
+        if !rules.is_empty() && rules.len() != self.game.robots {
+            return Err((
+                vec!["team.rules", "game.robots"],
+                format!(
+                    "lists {} rule(s) for {} robots; give one per robot",
+                    rules.len(),
+                    self.game.robots
+                ),
+            ));
+        }
+        if !rules.is_empty() && matches!(l.method, Method::Central | Method::Qmdp) {
+            return Err((
+                vec!["team.rules", "learn.method"],
+                format!(
+                    "needs robots that pick their own actions, but learn.method = \"{}\" is one controller",
+                    l.method.name()
+                ),
+            ));
+        }
         if let Err(msg) = crate::abap::bap::check_k(self.abap.k, self.abap.m, self.game.robots) {
             return Err((vec!["abap.k", "abap.m", "game.robots"], msg));
         }
         Ok(())
+    }
+
+    /// How the team picks its joint actions: `team.rules` if given, else `learn.method`.
+    pub fn team(&self) -> Team {
+        if self.team.rules.is_empty() {
+            Team::All(self.learn.method)
+        } else {
+            Team::Rules(self.team.rules.clone())
+        }
     }
 
     /// The step size by transitions, `alpha_by = "transitions"`.

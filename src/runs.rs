@@ -62,7 +62,7 @@ pub fn header_of(
 ) -> checkpoint::Header {
     checkpoint::Header {
         scenario: cfg.game.scenario.clone(),
-        method: cfg.learn.method.name().into(),
+        method: cfg.team().name(),
         joint_states: game.joint_states,
         joint_actions: game.joint_actions,
         transitions,
@@ -101,7 +101,7 @@ pub fn write_run(
     let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
     w("config.toml", cfg.to_toml().as_bytes())?;
     let meta = serde_json::json!({
-        "scenario": cfg.game.scenario, "map": game.map.name, "method": cfg.learn.method.name(), "seed": cfg.learn.seed,
+        "scenario": cfg.game.scenario, "map": game.map.name, "method": cfg.team().name(), "seed": cfg.learn.seed,
         "git_revision": git_revision, "transitions": trained.transitions, "wall_s": wall, "caql_version": env!("CARGO_PKG_VERSION"),
     });
     let meta = serde_json::to_string_pretty(&meta).unwrap_or_else(|_| meta.to_string());

@@ -72,6 +72,10 @@ pub(crate) enum Cmd {
         /// Replace a finished or interrupted run in the run folder.
         #[arg(long)]
         force: bool,
+        /// One rule per robot, comma-separated (caql, no-coord, greedy, fixed, stubborn,
+        /// random): sets team.rules, e.g. --rules caql,fixed.
+        #[arg(long)]
+        rules: Option<String>,
     },
     /// Evaluate a run folder (its params.bin) or any checkpoint file with the paper's protocol.
     Eval {
@@ -84,6 +88,10 @@ pub(crate) enum Cmd {
         /// (e.g. central: what CAQL's theta is worth with coordination for free).
         #[arg(long, value_enum)]
         method: Option<MethodArg>,
+        /// One rule per robot, comma-separated (caql, no-coord, greedy, fixed, stubborn,
+        /// random): sets team.rules, e.g. --rules caql,fixed.
+        #[arg(long)]
+        rules: Option<String>,
     },
     /// Table I and Figure 3: every scenario x every method.
     Reproduce {

@@ -9,7 +9,7 @@ use caql::abap::history::{BeliefKey, History};
 use caql::backend::device::Device;
 use caql::backend::gpu::{self, Gpu, harness};
 use caql::backend::{Backend, UpdateForm, mask_words};
-use caql::config::{Config, Method};
+use caql::config::{Config, Method, Team};
 use caql::error::Error;
 use caql::kernels::layout::{KEY_LEN, KeyEntry, Params, Tables};
 use caql::learn::run::Envs;
@@ -202,6 +202,7 @@ fn train_step(
 ) -> Result<(f64, f64)> {
     let mut cfg = Config::default();
     cfg.learn.method = method;
+    let team = Team::All(method);
     cfg.learn.envs = e;
     let mut envs = Envs::new(game.clone(), device.backend(game, e)?, 1, 0);
     let mut history = History::new(cfg.history_capacity(), cfg.abap.metric);
@@ -214,16 +215,7 @@ fn train_step(
     let warm_until = Instant::now();
     let mut t = 0u64;
     let mut step = |envs: &mut Envs| {
-        envs.step(
-            &cfg,
-            method,
-            &mut history,
-            t,
-            true,
-            0.5,
-            &done,
-            &mut rewards,
-        )?;
+        envs.step(&cfg, &team, &mut history, t, true, 0.5, &done, &mut rewards)?;
         t += e as u64;
         Ok::<(), caql::error::Error>(())
     };

@@ -3,7 +3,7 @@
 use super::*;
 use anyhow::Result;
 use caql::checkpoint;
-use caql::config::{Config, Method};
+use caql::config::{Config, Method, Team};
 use caql::error::Error;
 use caql::learn::eval::EvalStats;
 use caql::model::team::TeamGame;
@@ -14,7 +14,7 @@ pub(crate) fn eval_stats(
     cli: &Session,
     cfg: &Config,
     game: &Arc<TeamGame>,
-    method: Method,
+    team: &Team,
     theta: &[f32],
     history: &caql::abap::history::History,
     t: u64,
@@ -22,11 +22,11 @@ pub(crate) fn eval_stats(
     let pb = bar(
         cli,
         cfg.eval.trials as u64,
-        &format!("eval {}", method.name()),
+        &format!("eval {}", team.name()),
     );
     let device = device(cli)?;
     let s =
-        caql::learn::eval::evaluate(cfg, game, method, theta, history, t, device, &mut |d, _| {
+        caql::learn::eval::evaluate(cfg, game, team, theta, history, t, device, &mut |d, _| {
             pb.set_position(d)
         })?;
     pb.finish_and_clear();
@@ -37,8 +37,15 @@ pub(crate) fn eval_run(
     cli: &Session,
     run: &Path,
     set: &[String],
-    rule: Option<&str>,
+    method: Option<Method>,
+    rules: Option<&str>,
 ) -> Result<()> {
+    if method.is_some() && rules.is_some() {
+        return Err(Usage(
+            "give --method (every robot) or --rules (one per robot), not both".into(),
+        )
+        .into());
+    }
     let folder = if run.is_file() {
         run.parent().unwrap_or(Path::new("."))
     } else {
@@ -52,7 +59,7 @@ pub(crate) fn eval_run(
         )
         .into());
     }
-    let cfg = Config::load(Some(&cfg_path), set)?;
+    let cfg = load_with_rules(&cfg_path, set, rules)?;
     let game = game_of(&cfg)?;
     let params = if run.is_file() {
         run.to_path_buf()
@@ -75,30 +82,26 @@ pub(crate) fn eval_run(
         )
         .into());
     }
-    let method = Method::parse(rule.unwrap_or(&header.method)).ok_or_else(|| {
-        Error::invalid(
-            params.display().to_string(),
-            format!("unknown method '{}'", header.method),
-        )
-    })?;
+    // The run's own team unless --method or --rules (or --set team.rules) says otherwise.
+    let team = method.map_or_else(|| cfg.team(), Team::All);
     let s = eval_stats(
         cli,
         &cfg,
         &game,
-        method,
+        &team,
         &theta,
         &history,
         header.transitions,
     )?;
     // A folder's evaluation under its own config is kept for `caql report`: its own method's
     // as eval.json, another rule's on the same theta and history as eval-<rule>.json.
-    if run.is_dir() && set.is_empty() {
-        let own = method.name() == header.method;
-        let doc = serde_json::json!({"method": method.name(), "learnt_by": header.method, "trials": cfg.eval.trials, "horizon": cfg.eval.horizon, "stats": s});
+    if run.is_dir() && set.is_empty() && rules.is_none() {
+        let own = team.name() == header.method;
+        let doc = serde_json::json!({"method": team.name(), "learnt_by": header.method, "trials": cfg.eval.trials, "horizon": cfg.eval.horizon, "stats": s});
         let name = if own {
             "eval.json".to_string()
         } else {
-            format!("eval-{}.json", method.name())
+            format!("eval-{}.json", team.name())
         };
         checkpoint::write_atomic(
             &run.join(name),
@@ -108,12 +111,12 @@ pub(crate) fn eval_run(
     if cli.json {
         println!(
             "{}",
-            serde_json::json!({"run": run, "method": method.name(), "stats": s})
+            serde_json::json!({"run": run, "method": team.name(), "stats": s})
         );
     } else {
         println!(
             "{} on {}: discounted return {:.3} ± {:.3}, success {:.2}%, coordination {:.1}%, collisions/trial {:.2}, first step colliding {:.2}%, failed stalled {:.2}% ({} trials of {} steps)",
-            method.name(),
+            team.name(),
             game.map.name,
             s.mean_return,
             s.std_return,

@@ -19,7 +19,7 @@ mod train;
 use anyhow::Result;
 use caql::backend::device::Device;
 use caql::checkpoint;
-use caql::config::Config;
+use caql::config::{Config, Method, Rule};
 use caql::error::Error;
 use caql::model::team::{Sensing, SensingKind, TeamGame};
 use caql::scenario;
@@ -109,6 +109,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             set,
             out,
             force,
+            rules,
         } => {
             let config = match (config, resume) {
                 (Some(c), None) => c.clone(),
@@ -120,6 +121,12 @@ fn dispatch(cli: &Session) -> Result<()> {
                         .into());
                     }
                     resumable_overrides(set)?;
+                    if rules.is_some() {
+                        return Err(Usage(
+                            "--resume keeps the run's own team; drop --rules".into(),
+                        )
+                        .into());
+                    }
                     let cfg = Config::load(Some(&r.join("config.toml")), set)?;
                     if !set.is_empty() {
                         checkpoint::write_atomic(&r.join("config.toml"), cfg.to_toml().as_bytes())?;
@@ -134,7 +141,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                     return Err(Usage("give a config, or --resume <run>".into()).into());
                 }
             };
-            let mut cfg = Config::load(Some(&config), set)?;
+            let mut cfg = load_with_rules(&config, set, rules.as_deref())?;
             // A map given by path is stored resolved, so the run folder works from anywhere.
             let map = Path::new(&cfg.game.scenario);
             if scenario::find(&cfg.game.scenario).is_none() && map.is_file() {
@@ -145,7 +152,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                 PathBuf::from(format!(
                     "runs/{}-{}-s{}",
                     cfg.game.scenario,
-                    cfg.learn.method.name(),
+                    cfg.team().name(),
                     cfg.learn.seed
                 ))
             });
@@ -153,7 +160,18 @@ fn dispatch(cli: &Session) -> Result<()> {
             train_run(cli, &cfg, &dir, false, false)?;
             Ok(())
         }
-        Cmd::Eval { run, set, method } => eval_run(cli, run, set, method.map(|m| m.name())),
+        Cmd::Eval {
+            run,
+            set,
+            method,
+            rules,
+        } => eval_run(
+            cli,
+            run,
+            set,
+            method.map(|m| Method::parse(m.name()).expect("every method argument is a method")),
+            rules.as_deref(),
+        ),
         Cmd::Reproduce {
             quick,
             out,
@@ -336,4 +354,35 @@ pub fn usage_exit(e: clap::Error) -> ! {
     };
     eprintln!("caql: {first}{detail} (see --help)");
     std::process::exit(2);
+}
+
+/// Loads a config with `--rules a,b` as `team.rules`; a bad rule or a list of the wrong length
+/// is named as `--rules`.
+pub(crate) fn load_with_rules(path: &Path, set: &[String], rules: Option<&str>) -> Result<Config> {
+    let Some(list) = rules else {
+        return Ok(Config::load(Some(path), set)?);
+    };
+    let mut names = Vec::new();
+    for r in list.split(',').map(str::trim) {
+        if Rule::parse(r).is_none() {
+            return Err(Error::invalid(
+                "--rules",
+                format!(
+                    "unknown rule '{}' (known: {})",
+                    caql::error::clip_quoted(r),
+                    Rule::known()
+                ),
+            )
+            .into());
+        }
+        names.push(format!("\"{r}\""));
+    }
+    let mut all = set.to_vec();
+    all.push(format!("team.rules=[{}]", names.join(", ")));
+    Config::load(Some(path), &all).map_err(|e| match e {
+        Error::Invalid { origin, msg } if origin == "--set team.rules" => {
+            Error::invalid("--rules", msg).into()
+        }
+        other => other.into(),
+    })
 }

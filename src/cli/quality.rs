@@ -5,7 +5,7 @@
 use super::game_of;
 use anyhow::Result;
 use caql::backend::device::Device;
-use caql::config::{Config, Method};
+use caql::config::{Config, Method, Team};
 use caql::learn::{eval, train};
 use serde_json::{Value, json};
 use std::time::Instant;
@@ -34,7 +34,7 @@ pub fn time_to_quality(dev: &Device, scenario: &str, e: usize, q: &QualityArgs) 
     let reference = eval::evaluate(
         &cfg,
         &game,
-        Method::Qmdp,
+        &Team::All(Method::Qmdp),
         &qmdp,
         &empty,
         0,
@@ -56,7 +56,7 @@ pub fn time_to_quality(dev: &Device, scenario: &str, e: usize, q: &QualityArgs) 
         let s = eval::evaluate(
             &cfg,
             &game,
-            Method::Caql,
+            &Team::All(Method::Caql),
             &theta,
             &trainer.history,
             trainer.t(),

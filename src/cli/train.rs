@@ -78,7 +78,7 @@ pub(crate) fn train_run(
         })?;
         if header.joint_states != game.joint_states
             || header.joint_actions != game.joint_actions
-            || header.method != cfg.learn.method.name()
+            || header.method != cfg.team().name()
         {
             return Err(Error::invalid(
                 ck_path.display().to_string(),
@@ -100,7 +100,7 @@ pub(crate) fn train_run(
     let pb = bar(
         cli,
         cfg.learn.transitions,
-        &format!("train {}", cfg.learn.method.name()),
+        &format!("train {}", cfg.team().name()),
     );
     let total = cfg.learn.transitions;
     let every = cfg.learn.checkpoint_every;
@@ -158,7 +158,7 @@ pub(crate) fn train_run(
         let last = trained.curve.last();
         println!(
             "trained {} on {} for {} transitions in {wall:.1}s: total reward {:.0}, {} goals -> {}",
-            cfg.learn.method.name(),
+            cfg.team().name(),
             game.map.name,
             trained.transitions,
             last.map_or(0.0, |r| r.total_reward),

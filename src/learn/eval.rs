@@ -4,7 +4,7 @@
 use super::run::Envs;
 use crate::abap::history::History;
 use crate::backend::device::Device;
-use crate::config::{Config, Method};
+use crate::config::{Config, Method, Team};
 use crate::error::Result;
 use crate::model::team::TeamGame;
 use serde::{Deserialize, Serialize};
@@ -43,7 +43,7 @@ pub const STALL_STEPS: usize = 30;
 pub fn evaluate(
     cfg: &Config,
     game: &Arc<TeamGame>,
-    method: Method,
+    team: &Team,
     theta: &[f32],
     history: &History,
     learnt_t: u64,
@@ -57,7 +57,7 @@ pub fn evaluate(
             &format!("evaluating {} trials", ev.trials),
             cfg.memory_limit_bytes as u128,
         )?;
-    let delta = if method == Method::Qmdp {
+    let delta = if team.is_qmdp() {
         0.0
     } else {
         cfg.delta(learnt_t)
@@ -83,7 +83,7 @@ pub fn evaluate(
         for k in 0..ev.horizon {
             let s = envs.step(
                 cfg,
-                method,
+                team,
                 &mut hist,
                 clock,
                 false,

@@ -2,7 +2,7 @@
 //! exploration, ABAP (CAQL) and the baselines' rules. Every agent draws from its own stream.
 
 use crate::abap::bap::{self, Decision, JointSpace};
-use crate::config::Method;
+use crate::config::{Rule, Team};
 use crate::rng::Stream;
 
 /// What an environment's agents share at one decision.
@@ -49,18 +49,67 @@ fn uniform_among(mask: impl Iterator<Item = bool>, rng: &mut Stream) -> u32 {
     members[rng.below(members.len())]
 }
 
-/// The joint action of one environment. `explore` is `(epsilon, tau)` or `None` (exploration off).
+/// Its own part of the lowest-numbered member of D (`fixed`); `None` if D is empty.
+pub fn fixed_part(space: JointSpace, agent: usize, in_d: &[bool]) -> Option<usize> {
+    in_d.iter()
+        .position(|&d| d)
+        .map(|u| space.part(u as u32, agent))
+}
+
+/// Its own part of its favourite member of D (`stubborn`): the highest Q, ties to the
+/// highest-numbered member. `None` if D is empty.
+pub fn stubborn_part(space: JointSpace, agent: usize, q: &[f32], in_d: &[bool]) -> Option<usize> {
+    let mut best: Option<usize> = None;
+    for u in (0..in_d.len()).filter(|&u| in_d[u]) {
+        if best.is_none_or(|b| q[u] >= q[b]) {
+            best = Some(u);
+        }
+    }
+    best.map(|u| space.part(u as u32, agent))
+}
+
+/// Robot `agent`'s own action under `rule`, exploration aside.
+fn own_action(rule: Rule, s: &Shared, agent: usize, in_d: &[bool], rng: &mut Stream) -> usize {
+    let space = s.space;
+    let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let greedy =
+        |rng: &mut Stream| space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), agent);
+    match rule {
+        Rule::Caql => bap::bap(
+            &Decision {
+                space,
+                agent,
+                plays: s.plays,
+                m: s.m,
+                k: s.k,
+                in_d,
+                uninformed: s.uninformed,
+            },
+            rng,
+        ),
+        Rule::NoCoord => space.part(uniform_among(in_d.iter().copied(), rng), agent),
+        Rule::Greedy => greedy(rng),
+        // D_t always holds a maximiser of Q; the fallback only guards an empty mask.
+        Rule::Fixed => fixed_part(space, agent, in_d).unwrap_or_else(|| greedy(rng)),
+        Rule::Stubborn => stubborn_part(space, agent, s.q, in_d).unwrap_or_else(|| greedy(rng)),
+        Rule::Random => rng.below(space.own),
+    }
+}
+
+/// The joint action of one environment. `explore` is `(epsilon, tau)` or `None` (exploration
+/// off). Exploration belongs to learning, not to a rule: while learning, every robot but a
+/// `random` one explores, so that the joint actions a scripted teammate never picks get tried.
 pub fn joint_action(
-    method: Method,
+    team: &Team,
     s: &Shared,
     in_d: &[bool],
     explore: Option<(f64, f64)>,
     agents: &mut [Stream],
 ) -> u32 {
     let space = s.space;
-    let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     // Central and QMDP: one controller, coordination for free.
-    if matches!(method, Method::Central | Method::Qmdp) {
+    if team.joint() {
+        let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         if let Some((eps, tau)) = explore
             && agents[0].uniform() < eps
         {
@@ -74,29 +123,17 @@ pub fn joint_action(
     }
     let mut u = 0u32;
     for (i, rng) in agents.iter_mut().enumerate() {
+        let rule = team
+            .rule(i)
+            .expect("a decentralised team has a rule per robot");
         if let Some((eps, tau)) = explore
+            && rule != Rule::Random
             && rng.uniform() < eps
         {
             u = space.with_part(u, i, boltzmann(s, i, tau, rng));
             continue;
         }
-        let a = match method {
-            Method::Caql => bap::bap(
-                &Decision {
-                    space,
-                    agent: i,
-                    plays: s.plays,
-                    m: s.m,
-                    k: s.k,
-                    in_d,
-                    uninformed: s.uninformed,
-                },
-                rng,
-            ),
-            Method::NoCoord => space.part(uniform_among(in_d.iter().copied(), rng), i),
-            _ => space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), i),
-        };
-        u = space.with_part(u, i, a);
+        u = space.with_part(u, i, own_action(rule, s, i, in_d, rng));
     }
     u
 }

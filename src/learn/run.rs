@@ -5,7 +5,7 @@ use super::policy::{self, Shared};
 use crate::abap::bap::JointSpace;
 use crate::abap::history::{BeliefKey, History, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
-use crate::config::{Config, EvalHistory, Form, Method};
+use crate::config::{Config, EvalHistory, Form, Team};
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
@@ -178,7 +178,7 @@ impl Envs {
     pub fn step(
         &mut self,
         cfg: &Config,
-        method: Method,
+        team: &Team,
         history: &mut History,
         t: u64,
         learn: bool,
@@ -188,7 +188,7 @@ impl Envs {
     ) -> crate::error::Result<StepTotals> {
         let na = self.game.joint_actions;
         let e_count = self.len();
-        let use_history = method == Method::Caql;
+        let use_history = team.uses_history();
         self.backend.observe(
             delta,
             &mut self.q,
@@ -228,7 +228,7 @@ impl Envs {
                 k: cfg.abap.k,
                 uninformed: cfg.abap.uninformed,
             };
-            let u = policy::joint_action(method, &shared, in_d, explore, &mut self.agent_rng[e]);
+            let u = policy::joint_action(team, &shared, in_d, explore, &mut self.agent_rng[e]);
             self.actions[e] = u;
             totals.coordinated += in_d[u as usize] as u64;
         }

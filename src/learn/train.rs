@@ -147,13 +147,13 @@ impl<'a> Trainer<'a> {
         let e = cfg.learn.envs as u64;
         let total = cfg.learn.transitions;
         let until = until.min(total);
-        let method = cfg.learn.method;
+        let team = cfg.team();
         while self.totals.t < until && !stop() {
             let tt = &mut self.totals;
             let delta = cfg.delta(tt.t);
             let s = self.envs.step(
                 cfg,
-                method,
+                &team,
                 &mut self.history,
                 tt.t,
                 true,

@@ -176,3 +176,57 @@ fn abap_coordinates_on_a_continuous_state_game() {
         );
     }
 }
+
+/// A scripted partner (`fixed`, `stubborn`) plays one member of D whatever happens; a BAP agent
+/// beside it must settle on that member's completion, in every seed and from either side.
+#[test]
+fn bap_locks_onto_a_scripted_partners_convention() {
+    use caql::learn::policy::{fixed_part, stubborn_part};
+    let space = JointSpace { agents: 2, own: 3 };
+    let (m, k) = (12, 3);
+    for (name, game) in [("penalty", PENALTY), ("climbing", CLIMBING), ("weak", WEAK)] {
+        let d = optimal_set(game);
+        let q: Vec<f32> = (0..9).map(|u| game[u % 3][u / 3] as f32).collect();
+        for stubborn in [false, true] {
+            for partner in 0..2 {
+                let me = 1 - partner;
+                let own = if stubborn {
+                    stubborn_part(space, partner, &q, &d)
+                } else {
+                    fixed_part(space, partner, &d)
+                }
+                .unwrap();
+                for seed in 0..100 {
+                    let mut rng = Stream::new(seed, 7);
+                    let mut hist: Vec<(u32, u64)> = Vec::new();
+                    for t in 0..400u64 {
+                        let recent: Vec<(u32, u64)> = hist.iter().rev().take(m).copied().collect();
+                        let a = bap::bap(
+                            &Decision {
+                                space,
+                                agent: me,
+                                plays: &recent,
+                                m,
+                                k,
+                                in_d: &d,
+                                uninformed: Uninformed::OwnPartOfD,
+                            },
+                            &mut rng,
+                        );
+                        hist.push((space.with_part(space.with_part(0, me, a), partner, own), t));
+                    }
+                    let played: Vec<u32> = hist.iter().map(|p| p.0).collect();
+                    assert!(
+                        locks(&played, &d, 200),
+                        "{name}, stubborn {stubborn}, partner {partner}, seed {seed}: {:?}",
+                        &played[200..220]
+                    );
+                }
+            }
+        }
+        // The two conventions differ where D offers a choice.
+        if name == "penalty" {
+            assert_ne!(fixed_part(space, 0, &d), stubborn_part(space, 0, &q, &d));
+        }
+    }
+}

@@ -521,3 +521,99 @@ fn writes_touch_only_their_target() {
         files_in(&dir)
     );
 }
+
+/// `--rules` and `team.rules` name themselves when a rule is unknown or the list does not fit
+/// the team, before any run folder is made.
+#[test]
+fn bad_team_rules_are_refused_with_the_key() {
+    let dir = scratch("rules");
+    let run = dir.join("run");
+    let run_s = run.to_str().unwrap();
+    for (args, key) in [
+        (
+            vec![
+                "train",
+                "configs/isr.toml",
+                "--rules",
+                "caql,bold",
+                "-o",
+                run_s,
+            ],
+            "--rules",
+        ),
+        (
+            vec!["train", "configs/isr.toml", "--rules", "caql", "-o", run_s],
+            "--rules",
+        ),
+        (
+            vec![
+                "train",
+                "configs/isr.toml",
+                "--rules",
+                "caql,fixed,random",
+                "-o",
+                run_s,
+            ],
+            "--rules",
+        ),
+        (
+            vec![
+                "train",
+                "configs/isr.toml",
+                "--set",
+                "team.rules=[\"caql\",\"x\"]",
+                "-o",
+                run_s,
+            ],
+            "--set team.rules",
+        ),
+        (
+            vec![
+                "train",
+                "configs/isr.toml",
+                "--rules",
+                "caql,fixed",
+                "--set",
+                "learn.method=\"central\"",
+                "-o",
+                run_s,
+            ],
+            "--rules",
+        ),
+    ] {
+        let (code, _, err) = caql(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(&format!("caql: {key}:")), "{args:?}: {err}");
+        assert!(!run.exists(), "{args:?} left a run folder");
+    }
+    // A short mixed run, then an evaluation refused for a list of the wrong length.
+    let (code, _, err) = caql(&[
+        "train",
+        "configs/isr.toml",
+        "--rules",
+        "caql,fixed",
+        "-o",
+        run_s,
+        "--quiet",
+        "--set",
+        "learn.transitions=2000",
+        "--set",
+        "learn.envs=4",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = caql(&["eval", run_s, "--rules", "fixed"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--rules") && err.contains("robots"), "{err}");
+    let (code, out, err) = caql(&[
+        "eval",
+        run_s,
+        "--json",
+        "--rules",
+        "fixed,caql",
+        "--set",
+        "eval.trials=10",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("\"method\":\"fixed+caql\""), "{out}");
+}

@@ -63,7 +63,7 @@ fn every_method_trains_and_evaluates() {
         let s = caql::learn::eval::evaluate(
             &c,
             &g,
-            m,
+            &m.into(),
             &t.theta,
             &t.history,
             t.transitions,
@@ -127,7 +127,7 @@ fn evaluate_rule(g: &Arc<TeamGame>, method: Method, theta: &[f32]) -> caql::lear
     caql::learn::eval::evaluate(
         &cfg(method),
         g,
-        method,
+        &method.into(),
         theta,
         &h,
         0,
@@ -300,7 +300,16 @@ fn a_non_finite_q_value_stops_the_step() {
         backend.set_theta(&theta);
         let mut envs = caql::learn::run::Envs::new(g.clone(), backend, 1, 0);
         let mut h = History::new(10, Metric::L2);
-        let r = envs.step(&c, m, &mut h, 40, true, 0.1, &[false, false], &mut [0.0; 2]);
+        let r = envs.step(
+            &c,
+            &m.into(),
+            &mut h,
+            40,
+            true,
+            0.1,
+            &[false, false],
+            &mut [0.0; 2],
+        );
         match r {
             Err(caql::error::Error::Diverged { transitions, what }) => {
                 assert_eq!(transitions, 40);
@@ -342,7 +351,7 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         let s = caql::learn::eval::evaluate(
             &c,
             &g,
-            Method::Caql,
+            &Method::Caql.into(),
             &t.theta,
             &t.history,
             t.transitions,

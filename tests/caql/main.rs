@@ -72,6 +72,7 @@ mod gpu_kernels;
 mod history;
 mod learning;
 mod maps;
+mod mixed;
 mod pomdp;
 mod resume;
 mod shaders;
