@@ -115,6 +115,26 @@ pub(crate) enum Cmd {
         out: PathBuf,
     },
     /// Seeds x scenarios x methods: here in parallel, or as a Slurm job array (--slurm).
+    /// Mixed teams: CAQL+X, X+X and CAQL+CAQL for each partner rule X, learnt and judged.
+    Teams {
+        /// Scenario ids, comma-separated (default: all six).
+        #[arg(long, value_delimiter = ',')]
+        scenarios: Vec<String>,
+        /// Partner rules X, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "no-coord,fixed,stubborn,random")]
+        partners: Vec<String>,
+        /// Seeds, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        seeds: Vec<u64>,
+        /// A small run that finishes in a minute (for CI).
+        #[arg(long)]
+        quick: bool,
+        /// Override a config key in every run, after `--quick`'s sizes (repeatable).
+        #[arg(long = "set")]
+        set: Vec<String>,
+        #[arg(short, long, default_value = "results/teams")]
+        out: PathBuf,
+    },
     Sweep {
         #[arg(
             long,

@@ -14,6 +14,7 @@ mod session;
 mod show;
 mod simulate;
 mod sweep;
+mod teams;
 mod train;
 
 use anyhow::Result;
@@ -178,6 +179,24 @@ fn dispatch(cli: &Session) -> Result<()> {
             scenarios,
             set,
         } => reproduce::reproduce(cli, *quick, out, scenarios, set),
+        Cmd::Teams {
+            scenarios,
+            partners,
+            seeds,
+            quick,
+            set,
+            out,
+        } => teams::teams(
+            cli,
+            &teams::TeamsArgs {
+                scenarios: scenarios.clone(),
+                partners: partners.clone(),
+                seeds: seeds.clone(),
+                quick: *quick,
+                set: set.clone(),
+                out: out.clone(),
+            },
+        ),
         Cmd::Sweep {
             scenarios,
             methods,
