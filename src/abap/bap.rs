@@ -81,8 +81,9 @@ fn sample(m: usize, k: usize, rng: &mut Stream) -> Vec<usize> {
     idx
 }
 
-/// Best response in the virtual game to the sampled profiles, ties uniformly at random.
-fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> usize {
+/// Best response in the virtual game to the sampled profiles, ties uniformly at random; also
+/// whether no sample could be completed into D (the uninformed case).
+fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> (usize, bool) {
     let mut score = vec![0usize; d.space.own];
     for &s in sampled {
         let u = d.plays[s].0;
@@ -96,17 +97,47 @@ fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> usize {
         if size > 0 {
             let r = rng.below(size);
             let u = (0..d.in_d.len()).filter(|&u| d.in_d[u]).nth(r).unwrap();
-            return d.space.part(u as u32, d.agent);
+            return (d.space.part(u as u32, d.agent), true);
         }
     }
     let ties: Vec<usize> = (0..d.space.own).filter(|&a| score[a] == top).collect();
-    ties[rng.below(ties.len())]
+    (ties[rng.below(ties.len())], top == 0)
+}
+
+/// Which branch of BAP chose an action (for `caql trace`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Branch {
+    /// Fewer than m plays to sample from: a uniform own action.
+    FewPlays,
+    /// The bias: the samples agree on the others' profile and it fits D, so the agent keeps
+    /// its part of the most recent sampled play in D.
+    Recent,
+    /// Best response to the samples in the virtual game.
+    BestResponse,
+    /// Best response with no sample completable into D (see `Uninformed`).
+    Uninformed,
+}
+
+impl Branch {
+    pub fn name(self) -> &'static str {
+        match self {
+            Branch::FewPlays => "few-plays",
+            Branch::Recent => "recent",
+            Branch::BestResponse => "best-response",
+            Branch::Uninformed => "uninformed",
+        }
+    }
 }
 
 /// BAP: the agent's own action.
 pub fn bap(d: &Decision, rng: &mut Stream) -> usize {
+    bap_branch(d, rng).0
+}
+
+/// BAP: the agent's own action and the branch that chose it.
+pub fn bap_branch(d: &Decision, rng: &mut Stream) -> (usize, Branch) {
     if d.plays.len() < d.m {
-        return rng.below(d.space.own);
+        return (rng.below(d.space.own), Branch::FewPlays);
     }
     let sampled = sample(d.m, d.k, rng);
     let first = d.space.others(d.plays[sampled[0]].0, d.agent);
@@ -121,8 +152,11 @@ pub fn bap(d: &Decision, rng: &mut Stream) -> usize {
         .filter(|&&s| d.in_d[d.plays[s].0 as usize])
         .max_by_key(|&&s| d.plays[s].1);
     match recent_in_d {
-        Some(&s) if fits_d => d.space.part(d.plays[s].0, d.agent),
-        _ => best_response(d, &sampled, rng),
+        Some(&s) if fits_d => (d.space.part(d.plays[s].0, d.agent), Branch::Recent),
+        _ => match best_response(d, &sampled, rng) {
+            (a, false) => (a, Branch::BestResponse),
+            (a, true) => (a, Branch::Uninformed),
+        },
     }
 }
 
@@ -132,5 +166,5 @@ pub fn adaptive_play(d: &Decision, rng: &mut Stream) -> usize {
         return rng.below(d.space.own);
     }
     let sampled = sample(d.m, d.k, rng);
-    best_response(d, &sampled, rng)
+    best_response(d, &sampled, rng).0
 }

@@ -107,6 +107,52 @@ pub(crate) enum Cmd {
         #[arg(long = "set")]
         set: Vec<String>,
     },
+    /// Replay evaluation trials step by step into a JSON-lines trace (trial i is trial i of
+    /// `caql eval`).
+    Trace {
+        /// A run folder, or a params.bin or checkpoint.bin file.
+        run: PathBuf,
+        /// Trials to keep.
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        /// Keep trials from this index on.
+        #[arg(long, default_value_t = 0)]
+        from: usize,
+        /// Keep only trials that fail.
+        #[arg(long, conflicts_with_all = ["succeeded", "stalled"])]
+        failed: bool,
+        /// Keep only trials that reach the goal.
+        #[arg(long, conflicts_with = "stalled")]
+        succeeded: bool,
+        /// Keep only trials that fail stalled.
+        #[arg(long)]
+        stalled: bool,
+        /// Every robot on another method's rule (as `caql eval --method`).
+        #[arg(long, value_enum, conflicts_with = "rules")]
+        method: Option<MethodArg>,
+        /// One rule per robot (as `caql eval --rules`).
+        #[arg(long)]
+        rules: Option<String>,
+        /// Override a config key of the evaluation (repeatable).
+        #[arg(long = "set")]
+        set: Vec<String>,
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+    /// Draw a trace: .svg or .png (one step, or a strip of steps), .gif (an animation), .html
+    /// (a self-contained page with a slider).
+    Render {
+        trace: PathBuf,
+        /// The trial to draw (default: the trace's first).
+        #[arg(long)]
+        trial: Option<usize>,
+        /// The step, or a range of steps `a..b` (end excluded) for a strip or an animation
+        /// (default: the whole trial; a still picture shows its last step).
+        #[arg(long)]
+        steps: Option<String>,
+        #[arg(short, long)]
+        out: PathBuf,
+    },
     /// Learning curves of runs (mean and band over seeds of each scenario and method).
     Plot {
         runs: Vec<PathBuf>,
@@ -114,7 +160,6 @@ pub(crate) enum Cmd {
         #[arg(short, long, default_value = "curves")]
         out: PathBuf,
     },
-    /// Seeds x scenarios x methods: here in parallel, or as a Slurm job array (--slurm).
     /// Mixed teams: CAQL+X, X+X and CAQL+CAQL for each partner rule X, learnt and judged.
     Teams {
         /// Scenario ids, comma-separated (default: all six).
@@ -135,6 +180,7 @@ pub(crate) enum Cmd {
         #[arg(short, long, default_value = "results/teams")]
         out: PathBuf,
     },
+    /// Seeds x scenarios x methods: here in parallel, or as a Slurm job array (--slurm).
     Sweep {
         #[arg(
             long,

@@ -33,19 +33,17 @@ pub(crate) fn eval_stats(
     Ok(s)
 }
 
-pub(crate) fn eval_run(
-    cli: &Session,
-    run: &Path,
-    set: &[String],
-    method: Option<Method>,
-    rules: Option<&str>,
-) -> Result<()> {
-    if method.is_some() && rules.is_some() {
-        return Err(Usage(
-            "give --method (every robot) or --rules (one per robot), not both".into(),
-        )
-        .into());
-    }
+/// A run folder's (or a parameter file's) config, game and learnt parameters.
+pub(crate) struct Loaded {
+    pub cfg: Config,
+    pub game: Arc<TeamGame>,
+    pub header: checkpoint::Header,
+    pub theta: Vec<f32>,
+    pub history: caql::abap::history::History,
+}
+
+/// Reads `run` (a folder, or a params.bin or checkpoint.bin in one) with `set` and `--rules`.
+pub(crate) fn load_run(run: &Path, set: &[String], rules: Option<&str>) -> Result<Loaded> {
     let folder = if run.is_file() {
         run.parent().unwrap_or(Path::new("."))
     } else {
@@ -82,6 +80,32 @@ pub(crate) fn eval_run(
         )
         .into());
     }
+    Ok(Loaded {
+        cfg,
+        game,
+        header,
+        theta,
+        history,
+    })
+}
+
+pub(crate) fn eval_run(
+    cli: &Session,
+    run: &Path,
+    set: &[String],
+    method: Option<Method>,
+    rules: Option<&str>,
+) -> Result<()> {
+    if method.is_some() && rules.is_some() {
+        return Err(Usage("give --method (every robot) or --rules (one per robot), not both".into()).into());
+    }
+    let Loaded {
+        cfg,
+        game,
+        header,
+        theta,
+        history,
+    } = load_run(run, set, rules)?;
     // The run's own team unless --method or --rules (or --set team.rules) says otherwise.
     let team = method.map_or_else(|| cfg.team(), Team::All);
     let s = eval_stats(

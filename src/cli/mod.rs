@@ -15,6 +15,8 @@ mod show;
 mod simulate;
 mod sweep;
 mod teams;
+mod trace;
+mod render;
 mod train;
 
 use anyhow::Result;
@@ -223,6 +225,41 @@ fn dispatch(cli: &Session) -> Result<()> {
             }
             sweep::report(cli, runs, out.as_deref())
         }
+        Cmd::Trace {
+            run,
+            trials,
+            from,
+            failed,
+            succeeded,
+            stalled,
+            method,
+            rules,
+            set,
+            out,
+        } => trace::trace(
+            cli,
+            &trace::TraceArgs {
+                run,
+                trials: *trials,
+                from: *from,
+                keep: match (failed, succeeded, stalled) {
+                    (true, _, _) => caql::trace::Keep::Failed,
+                    (_, true, _) => caql::trace::Keep::Succeeded,
+                    (_, _, true) => caql::trace::Keep::Stalled,
+                    _ => caql::trace::Keep::All,
+                },
+                method: method.map(|m| Method::parse(m.name()).expect("a method")),
+                rules: rules.as_deref(),
+                set,
+                out,
+            },
+        ),
+        Cmd::Render {
+            trace,
+            trial,
+            steps,
+            out,
+        } => render::render(cli, trace, *trial, steps.as_deref(), out),
         Cmd::Plot { runs, out } => {
             if runs.is_empty() {
                 return Err(Usage("give at least one run folder".into()).into());

@@ -36,6 +36,41 @@ pub const SAME_THETA_RULES: [Method; 2] = [Method::NoCoord, Method::Central];
 /// How long a failed trial must sit in one joint state, at the end, to count as stalled.
 pub const STALL_STEPS: usize = 30;
 
+/// One trial's outcome, for a `Watch`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    pub discounted_return: f64,
+    pub success: bool,
+    /// Failed with the team in one joint state for the last `STALL_STEPS` steps.
+    pub stalled: bool,
+    pub steps: usize,
+}
+
+/// Looks inside an evaluation (`caql trace`): called around every step of every batch.
+pub trait Watch {
+    /// Before step `k` of the batch whose first trial is `first`: the true states and the
+    /// beliefs the robots decide on.
+    fn before(&mut self, first: usize, k: usize, envs: &mut Envs, done: &[bool]) -> Result<()>;
+    /// After it: the decision and its outcome; `ran[i]` says trial `first + i` took the step,
+    /// `still[i]` counts the steps its joint state has not changed.
+    fn after(&mut self, first: usize, k: usize, envs: &Envs, rewards: &[f64], ran: &[bool], still: &[usize]);
+    /// After each batch; returning false ends the evaluation there.
+    fn batch_end(&mut self, first: usize, outcomes: &[Outcome]) -> Result<bool>;
+}
+
+/// Watches nothing.
+struct Blind;
+
+impl Watch for Blind {
+    fn before(&mut self, _: usize, _: usize, _: &mut Envs, _: &[bool]) -> Result<()> {
+        Ok(())
+    }
+    fn after(&mut self, _: usize, _: usize, _: &Envs, _: &[f64], _: &[bool], _: &[usize]) {}
+    fn batch_end(&mut self, _: usize, _: &[Outcome]) -> Result<bool> {
+        Ok(true)
+    }
+}
+
 /// The paper's protocol: exploration off, `trials` independent trials of `horizon` steps from
 /// the start configuration and the initial belief; a trial ends at the goal. With
 /// `eval.history = "extend"` the trials' plays enter (a copy of) the history, stamped with one
@@ -49,6 +84,22 @@ pub fn evaluate(
     learnt_t: u64,
     device: &Device,
     progress: &mut dyn FnMut(u64, u64),
+) -> Result<EvalStats> {
+    evaluate_watched(cfg, game, team, theta, history, learnt_t, device, progress, &mut Blind)
+}
+
+/// `evaluate`, with `watch` called around every step.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_watched(
+    cfg: &Config,
+    game: &Arc<TeamGame>,
+    team: &Team,
+    theta: &[f32],
+    history: &History,
+    learnt_t: u64,
+    device: &Device,
+    progress: &mut dyn FnMut(u64, u64),
+    watch: &mut dyn Watch,
 ) -> Result<EvalStats> {
     let ev = &cfg.eval;
     let sizes = crate::footprint::Sizes::new(game.map.cells, game.robots);
@@ -80,7 +131,10 @@ pub fn evaluate(
         // Steps since each trial's true joint state last changed, and that state.
         let mut still = vec![0usize; b];
         let mut last = envs.states.clone();
+        let mut steps_taken = vec![0usize; b];
         for k in 0..ev.horizon {
+            watch.before(first, k, &mut envs, &done)?;
+            let ran: Vec<bool> = done.iter().map(|d| !d).collect();
             let s = envs.step(
                 cfg,
                 team,
@@ -100,6 +154,7 @@ pub fn evaluate(
             steps += done.iter().filter(|d| !**d).count() as u64;
             for i in 0..b {
                 if !done[i] {
+                    steps_taken[i] += 1;
                     ret[i] += disc * rewards[i];
                     if envs.states[i] == last[i] {
                         still[i] += 1;
@@ -112,16 +167,28 @@ pub fn evaluate(
                     }
                 }
             }
+            watch.after(first, k, &envs, &rewards, &ran, &still);
             disc *= game.gamma;
             if done.iter().all(|&d| d) {
                 break;
             }
         }
         let stall = STALL_STEPS.min(ev.horizon);
-        stalled += (0..b).filter(|&i| !done[i] && still[i] >= stall).count() as u64;
+        let outcomes: Vec<Outcome> = (0..b)
+            .map(|i| Outcome {
+                discounted_return: ret[i],
+                success: done[i],
+                stalled: !done[i] && still[i] >= stall,
+                steps: steps_taken[i],
+            })
+            .collect();
+        stalled += outcomes.iter().filter(|o| o.stalled).count() as u64;
         returns.extend(ret);
         first += b;
         progress(first as u64, ev.trials as u64);
+        if !watch.batch_end(first - b, &outcomes)? {
+            break;
+        }
     }
     let n = returns.len() as f64;
     let mean = returns.iter().sum::<f64>() / n;

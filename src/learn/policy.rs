@@ -1,7 +1,7 @@
 //! Turning one environment's Q-values into a joint action: the virtual game D_t, Boltzmann
 //! exploration, ABAP (CAQL) and the baselines' rules. Every agent draws from its own stream.
 
-use crate::abap::bap::{self, Decision, JointSpace};
+use crate::abap::bap::{self, Branch, Decision, JointSpace};
 use crate::config::{Rule, Team};
 use crate::rng::Stream;
 
@@ -68,14 +68,40 @@ pub fn stubborn_part(space: JointSpace, agent: usize, q: &[f32], in_d: &[bool]) 
     best.map(|u| space.part(u as u32, agent))
 }
 
+/// Why a robot took its action (for `caql trace`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Why {
+    /// Its rule's own choice (every rule but CAQL).
+    #[default]
+    Rule,
+    /// Exploration while learning.
+    Explore,
+    /// One controller chose the joint action (Central, QMDP).
+    Joint,
+    /// One of ABAP's branches.
+    Bap(Branch),
+}
+
+impl Why {
+    pub fn name(self) -> &'static str {
+        match self {
+            Why::Rule => "rule",
+            Why::Explore => "explore",
+            Why::Joint => "joint",
+            Why::Bap(b) => b.name(),
+        }
+    }
+}
+
 /// Robot `agent`'s own action under `rule`, exploration aside.
-fn own_action(rule: Rule, s: &Shared, agent: usize, in_d: &[bool], rng: &mut Stream) -> usize {
+fn own_action(rule: Rule, s: &Shared, agent: usize, in_d: &[bool], rng: &mut Stream) -> (usize, Why) {
     let space = s.space;
     let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let greedy =
         |rng: &mut Stream| space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), agent);
-    match rule {
-        Rule::Caql => bap::bap(
+    let a = match rule {
+        Rule::Caql => {
+            let (a, b) = bap::bap_branch(
             &Decision {
                 space,
                 agent,
@@ -86,18 +112,21 @@ fn own_action(rule: Rule, s: &Shared, agent: usize, in_d: &[bool], rng: &mut Str
                 uninformed: s.uninformed,
             },
             rng,
-        ),
+        );
+            return (a, Why::Bap(b));
+        }
         Rule::NoCoord => space.part(uniform_among(in_d.iter().copied(), rng), agent),
         Rule::Greedy => greedy(rng),
         // D_t always holds a maximiser of Q; the fallback only guards an empty mask.
         Rule::Fixed => fixed_part(space, agent, in_d).unwrap_or_else(|| greedy(rng)),
         Rule::Stubborn => stubborn_part(space, agent, s.q, in_d).unwrap_or_else(|| greedy(rng)),
         Rule::Random => rng.below(space.own),
-    }
+    };
+    (a, Why::Rule)
 }
 
 /// The joint action of one environment. `explore` is `(epsilon, tau)` or `None` (exploration
-/// off). Exploration belongs to learning, not to a rule: while learning, every robot but a
+/// off); `why[i]` receives why robot i acted. Exploration belongs to learning, not to a rule: while learning, every robot but a
 /// `random` one explores, so that the joint actions a scripted teammate never picks get tried.
 pub fn joint_action(
     team: &Team,
@@ -105,6 +134,7 @@ pub fn joint_action(
     in_d: &[bool],
     explore: Option<(f64, f64)>,
     agents: &mut [Stream],
+    why: &mut [Why],
 ) -> u32 {
     let space = s.space;
     // Central and QMDP: one controller, coordination for free.
@@ -116,9 +146,11 @@ pub fn joint_action(
             let mut u = 0;
             for (i, rng) in agents.iter_mut().enumerate() {
                 u = space.with_part(u, i, boltzmann(s, i, tau, rng));
+                why[i] = Why::Explore;
             }
             return u;
         }
+        why.iter_mut().for_each(|w| *w = Why::Joint);
         return uniform_among(s.q.iter().map(|&v| v == max), &mut agents[0]);
     }
     let mut u = 0u32;
@@ -131,9 +163,12 @@ pub fn joint_action(
             && rng.uniform() < eps
         {
             u = space.with_part(u, i, boltzmann(s, i, tau, rng));
+            why[i] = Why::Explore;
             continue;
         }
-        u = space.with_part(u, i, own_action(rule, s, i, in_d, rng));
+        let (a, w) = own_action(rule, s, i, in_d, rng);
+        u = space.with_part(u, i, a);
+        why[i] = w;
     }
     u
 }

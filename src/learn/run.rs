@@ -1,7 +1,8 @@
 //! E team environments stepped together: action selection, the true dynamics, the belief
 //! backend and (when learning) the summed approximate Q-learning update of docs/model.md, "Learning".
 
-use super::policy::{self, Shared};
+use super::policy::{self, Shared, Why};
+use crate::model::team::MAX_ROBOTS;
 use crate::abap::bap::JointSpace;
 use crate::abap::history::{BeliefKey, History, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
@@ -74,6 +75,11 @@ pub struct Envs {
     pub episode_steps: Vec<u64>,
     /// Seconds spent in the nearest-play search so far (for `caql bench`).
     pub abap_seconds: f64,
+    /// Whether each environment's last step collided.
+    pub collided: Vec<bool>,
+    /// Why each robot of each environment took its last action (filled while `record`).
+    pub why: Vec<[Why; MAX_ROBOTS]>,
+    pub record: bool,
 }
 
 impl Envs {
@@ -111,9 +117,31 @@ impl Envs {
             last_goal: vec![false; e],
             episode_steps: vec![0; e],
             abap_seconds: 0.0,
+            collided: vec![false; e],
+            why: Vec::new(),
+            record: false,
             game,
             backend,
         }
+    }
+
+    /// Environment `e`'s Q-values at its last decision.
+    pub fn q_row(&self, e: usize) -> &[f32] {
+        let na = self.game.joint_actions;
+        &self.q[e * na..(e + 1) * na]
+    }
+    /// Environment `e`'s D_t at its last decision, as joint actions.
+    pub fn d_members(&self, e: usize) -> Vec<u32> {
+        let w = crate::backend::mask_words(self.game.joint_actions);
+        let m = &self.mask[e * w..(e + 1) * w];
+        (0..self.game.joint_actions)
+            .filter(|&u| crate::backend::in_mask(m, u))
+            .map(|u| u as u32)
+            .collect()
+    }
+    /// The nearest plays (joint action, time) ABAP sampled from at `e`'s last decision.
+    pub fn plays(&self, e: usize) -> &[(u32, u64)] {
+        &self.near[e]
     }
 
     pub fn len(&self) -> usize {
@@ -228,7 +256,19 @@ impl Envs {
                 k: cfg.abap.k,
                 uninformed: cfg.abap.uninformed,
             };
-            let u = policy::joint_action(team, &shared, in_d, explore, &mut self.agent_rng[e]);
+            let mut why = [Why::default(); MAX_ROBOTS];
+            let u = policy::joint_action(
+                team,
+                &shared,
+                in_d,
+                explore,
+                &mut self.agent_rng[e],
+                &mut why,
+            );
+            if self.record {
+                self.why.resize(e_count, why);
+                self.why[e] = why;
+            }
             self.actions[e] = u;
             totals.coordinated += in_d[u as usize] as u64;
         }
@@ -238,6 +278,7 @@ impl Envs {
         for e in 0..e_count {
             rewards[e] = 0.0;
             self.last_goal[e] = false;
+            self.collided[e] = false;
             if done[e] {
                 skip[e] = true;
                 continue;
@@ -251,6 +292,7 @@ impl Envs {
             rewards[e] = r;
             totals.reward += r;
             totals.collisions += collided as u64;
+            self.collided[e] = collided;
             totals.goals += goal as u64;
             self.last_goal[e] = goal;
             skip[e] = goal;
