@@ -169,7 +169,10 @@ impl Recorder {
         let top = sorted
             .iter()
             .take(TOP_ENTRIES)
-            .map(|&(x, p)| Entry { poses: self.poses(x), p })
+            .map(|&(x, p)| Entry {
+                poses: self.poses(x),
+                p,
+            })
             .collect();
         let cells = self.game.map.cells;
         let mut marg = vec![vec![0.0f64; cells]; self.game.robots];
@@ -182,8 +185,11 @@ impl Recorder {
         let marginals = marg
             .into_iter()
             .map(|m| {
-                let mut v: Vec<(usize, f64)> =
-                    m.into_iter().enumerate().filter(|e| e.1 >= MIN_MARGINAL).collect();
+                let mut v: Vec<(usize, f64)> = m
+                    .into_iter()
+                    .enumerate()
+                    .filter(|e| e.1 >= MIN_MARGINAL)
+                    .collect();
                 v.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
                 v
             })
@@ -214,7 +220,15 @@ impl Watch for Recorder {
         Ok(())
     }
 
-    fn after(&mut self, first: usize, k: usize, envs: &Envs, rewards: &[f64], ran: &[bool], still: &[usize]) {
+    fn after(
+        &mut self,
+        first: usize,
+        k: usize,
+        envs: &Envs,
+        rewards: &[f64],
+        ran: &[bool],
+        still: &[usize],
+    ) {
         let space = envs.space;
         for i in 0..ran.len() {
             let Some((poses, belief_top, marginals)) = self.pending[i].take() else {
@@ -292,7 +306,10 @@ pub fn read(path: &std::path::Path) -> Result<(Header, Vec<Step>, Vec<Trial>)> {
                 return Err(crate::error::Error::invalid(at(), "a second header"));
             }
             (_, None) => {
-                return Err(crate::error::Error::invalid(at(), "the first line must be the header"));
+                return Err(crate::error::Error::invalid(
+                    at(),
+                    "the first line must be the header",
+                ));
             }
             (Line::Step(s), Some(_)) => steps.push(s),
             (Line::Trial(t), Some(_)) => trials.push(t),

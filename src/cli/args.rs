@@ -166,7 +166,11 @@ pub(crate) enum Cmd {
         #[arg(long, value_delimiter = ',')]
         scenarios: Vec<String>,
         /// Partner rules X, comma-separated.
-        #[arg(long, value_delimiter = ',', default_value = "no-coord,fixed,stubborn,random")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "no-coord,fixed,stubborn,random"
+        )]
         partners: Vec<String>,
         /// Seeds, comma-separated.
         #[arg(long, value_delimiter = ',', default_value = "1")]

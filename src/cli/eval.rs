@@ -97,7 +97,10 @@ pub(crate) fn eval_run(
     rules: Option<&str>,
 ) -> Result<()> {
     if method.is_some() && rules.is_some() {
-        return Err(Usage("give --method (every robot) or --rules (one per robot), not both".into()).into());
+        return Err(Usage(
+            "give --method (every robot) or --rules (one per robot), not both".into(),
+        )
+        .into());
     }
     let Loaded {
         cfg,

@@ -8,6 +8,7 @@ mod import;
 mod interrupt;
 mod plot;
 mod quality;
+mod render;
 mod reproduce;
 mod scenarios;
 mod session;
@@ -16,7 +17,6 @@ mod simulate;
 mod sweep;
 mod teams;
 mod trace;
-mod render;
 mod train;
 
 use anyhow::Result;

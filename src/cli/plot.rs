@@ -70,29 +70,27 @@ const COLORS: [RGBColor; 6] = [
 pub fn draw_both(stem: &Path, title: &str, series: &[Series]) -> Result<()> {
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
+    caql::picture::fonts();
     draw(
         BitMapBackend::new(&png, (800, 500)).into_drawing_area(),
         title,
         series,
-        false,
     )
     .map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
     draw(
         SVGBackend::new(&svg, (800, 500)).into_drawing_area(),
         title,
         series,
-        true,
     )
     .map_err(|e| anyhow::anyhow!("{}: {e}", svg.display()))?;
     Ok(())
 }
 
-/// `text` is off for the PNG: the bitmap back end has no font here, so it draws lines only.
+/// The same picture on any back end; the bitmap's text uses the embedded font.
 fn draw<DB: DrawingBackend>(
     area: DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
     series: &[Series],
-    text: bool,
 ) -> std::result::Result<(), Box<dyn std::error::Error + 'static>>
 where
     DB::ErrorType: 'static,
@@ -103,24 +101,17 @@ where
     let ymin = pts().map(|p| p.2).fold(0.0, f64::min);
     let ymax = pts().map(|p| p.3).fold(1.0, f64::max);
     let mut b = ChartBuilder::on(&area);
-    b.margin(20);
-    if text {
-        b.caption(title, ("sans-serif", 20))
-            .x_label_area_size(40)
-            .y_label_area_size(70);
-    }
+    b.margin(20)
+        .caption(title, ("sans-serif", 20))
+        .x_label_area_size(40)
+        .y_label_area_size(70);
     let pad = (ymax - ymin).abs() * 0.05 + 1.0;
     let mut chart = b.build_cartesian_2d(0.0..xmax, ymin - pad..ymax + pad)?;
-    let mut mesh = chart.configure_mesh();
-    if text {
-        mesh.x_desc("transitions").y_desc("total reward");
-    } else {
-        mesh.disable_x_mesh()
-            .disable_y_mesh()
-            .x_labels(0)
-            .y_labels(0);
-    }
-    mesh.draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("transitions")
+        .y_desc("total reward")
+        .draw()?;
     for (i, s) in series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         if s.points.iter().any(|p| p.2 != p.3) {
@@ -132,18 +123,14 @@ where
             s.points.iter().map(|p| (p.0, p.1)),
             color.stroke_width(2),
         ))?;
-        if text {
-            line.label(s.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-        }
+        line.label(s.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
     }
-    if text {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
-    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
     area.present()?;
     Ok(())
 }

@@ -17,34 +17,57 @@ const FRAME_MS: u32 = 400;
 /// `a` or `a..b` (end excluded), within `0..len`.
 fn step_range(spec: Option<&str>, len: usize, still: bool) -> Result<std::ops::Range<usize>> {
     let bad = |msg: String| Error::invalid("--steps", msg);
-    let r = match spec {
-        None if still => len - 1..len,
-        None => 0..len,
-        Some(s) => match s.split_once("..") {
-            None => {
-                let a: usize = s.trim().parse().map_err(|_| bad(format!("'{}' is not a step or a..b", caql::error::clip_quoted(s))))?;
-                a..a + 1
-            }
-            Some((a, b)) => {
-                let a: usize = a.trim().parse().map_err(|_| bad(format!("'{}' is not a..b", caql::error::clip_quoted(s))))?;
-                let b: usize = b.trim().parse().map_err(|_| bad(format!("'{}' is not a..b", caql::error::clip_quoted(s))))?;
-                a..b
-            }
-        },
-    };
+    let r =
+        match spec {
+            None if still => len - 1..len,
+            None => 0..len,
+            Some(s) => match s.split_once("..") {
+                None => {
+                    let a: usize = s.trim().parse().map_err(|_| {
+                        bad(format!(
+                            "'{}' is not a step or a..b",
+                            caql::error::clip_quoted(s)
+                        ))
+                    })?;
+                    a..a + 1
+                }
+                Some((a, b)) => {
+                    let a: usize = a.trim().parse().map_err(|_| {
+                        bad(format!("'{}' is not a..b", caql::error::clip_quoted(s)))
+                    })?;
+                    let b: usize = b.trim().parse().map_err(|_| {
+                        bad(format!("'{}' is not a..b", caql::error::clip_quoted(s)))
+                    })?;
+                    a..b
+                }
+            },
+        };
     if r.start >= r.end || r.end > len {
-        return Err(bad(format!("{}..{} is not within the trial's {len} steps", r.start, r.end)).into());
+        return Err(bad(format!(
+            "{}..{} is not within the trial's {len} steps",
+            r.start, r.end
+        ))
+        .into());
     }
     Ok(r)
 }
 
 /// Every step must fit the header's map and team.
-fn check(path: &Path, map: &Map, robots: usize, joint_actions: usize, steps: &[Step]) -> Result<()> {
+fn check(
+    path: &Path,
+    map: &Map,
+    robots: usize,
+    joint_actions: usize,
+    steps: &[Step],
+) -> Result<()> {
     for s in steps {
         let bad = s.poses.len() != robots
             || s.poses.iter().any(|p| p.cell >= map.cells)
             || s.marginals.len() != robots
-            || s.marginals.iter().flatten().any(|&(c, p)| c >= map.cells || !(0.0..=1.0 + 1e-6).contains(&p))
+            || s.marginals
+                .iter()
+                .flatten()
+                .any(|&(c, p)| c >= map.cells || !(0.0..=1.0 + 1e-6).contains(&p))
             || s.q.len() != joint_actions
             || s.d.iter().any(|&u| u as usize >= joint_actions)
             || s.choices.len() != robots;
@@ -61,9 +84,18 @@ fn check(path: &Path, map: &Map, robots: usize, joint_actions: usize, steps: &[S
 
 /// Draws through a hidden file beside `out`, renamed into place when whole.
 fn via_temp(out: &Path, draw: impl FnOnce(&Path) -> std::result::Result<(), String>) -> Result<()> {
-    let dir = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let ext = out.extension().map(|e| e.to_string_lossy().into_owned()).unwrap_or_default();
+    let dir = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = out
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.{}.tmp.{ext}", std::process::id()));
     match draw(&tmp) {
         Ok(()) => std::fs::rename(&tmp, out).map_err(|e| {
@@ -77,26 +109,58 @@ fn via_temp(out: &Path, draw: impl FnOnce(&Path) -> std::result::Result<(), Stri
     }
 }
 
-pub fn render(cli: &Session, path: &Path, trial: Option<usize>, spec: Option<&str>, out: &Path) -> Result<()> {
-    let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+pub fn render(
+    cli: &Session,
+    path: &Path,
+    trial: Option<usize>,
+    spec: Option<&str>,
+    out: &Path,
+) -> Result<()> {
+    let ext = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     if !matches!(ext.as_str(), "svg" | "png" | "gif" | "html") {
-        return Err(Error::invalid("-o", format!("{}: give a .svg, .png, .gif or .html file", out.display())).into());
+        return Err(Error::invalid(
+            "-o",
+            format!("{}: give a .svg, .png, .gif or .html file", out.display()),
+        )
+        .into());
     }
     let (header, all, _) = trace::read(path)?;
-    let map = Map::parse(&header.map_text, &path.with_extension("header-map"))
-        .map_err(|e| Error::invalid(path.display().to_string(), format!("the header's map: {e}")))?;
-    if header.robots == 0 || header.robots > map.robots.len() || header.robots > caql::model::team::MAX_ROBOTS {
-        return Err(Error::invalid(path.display().to_string(), format!("{} robots do not fit the header's map", header.robots)).into());
+    let map = Map::parse(&header.map_text, &path.with_extension("header-map")).map_err(|e| {
+        Error::invalid(path.display().to_string(), format!("the header's map: {e}"))
+    })?;
+    if header.robots == 0
+        || header.robots > map.robots.len()
+        || header.robots > caql::model::team::MAX_ROBOTS
+    {
+        return Err(Error::invalid(
+            path.display().to_string(),
+            format!("{} robots do not fit the header's map", header.robots),
+        )
+        .into());
     }
     let joint_actions = 4usize.pow(header.robots as u32);
     let board = Board::new(&map)?;
     let trial = match trial {
         Some(t) => t,
-        None => all.first().map(|s| s.trial).ok_or_else(|| Error::invalid(path.display().to_string(), "holds no steps"))?,
+        None => all
+            .first()
+            .map(|s| s.trial)
+            .ok_or_else(|| Error::invalid(path.display().to_string(), "holds no steps"))?,
     };
     let steps: Vec<Step> = all.into_iter().filter(|s| s.trial == trial).collect();
     if steps.is_empty() {
-        return Err(Error::invalid("--trial", format!("{}: the trace holds no steps of trial {trial}", path.display())).into());
+        return Err(Error::invalid(
+            "--trial",
+            format!(
+                "{}: the trace holds no steps of trial {trial}",
+                path.display()
+            ),
+        )
+        .into());
     }
     check(path, &map, header.robots, joint_actions, &steps)?;
     let view = board::View {
@@ -114,7 +178,9 @@ pub fn render(cli: &Session, path: &Path, trial: Option<usize>, spec: Option<&st
             caql::checkpoint::write_atomic(out, page.as_bytes())?;
         }
         "gif" => via_temp(out, |tmp| {
-            let area = BitMapBackend::gif(tmp, (fw, fh), FRAME_MS).map_err(|e| e.to_string())?.into_drawing_area();
+            let area = BitMapBackend::gif(tmp, (fw, fh), FRAME_MS)
+                .map_err(|e| e.to_string())?
+                .into_drawing_area();
             for k in range.clone() {
                 board::draw_step(&area, &view, k)?;
                 area.present().map_err(|e| e.to_string())?;
@@ -124,21 +190,41 @@ pub fn render(cli: &Session, path: &Path, trial: Option<usize>, spec: Option<&st
         _ => {
             let n = range.len();
             if n > MAX_STRIP {
-                return Err(Error::invalid("--steps", format!("{n} steps; a still picture shows at most {MAX_STRIP} (use .gif or .html)")).into());
+                return Err(Error::invalid(
+                    "--steps",
+                    format!(
+                        "{n} steps; a still picture shows at most {MAX_STRIP} (use .gif or .html)"
+                    ),
+                )
+                .into());
             }
             let size = (fw * n as u32, fh);
             if ext == "svg" {
                 let mut text = String::new();
-                strip(SVGBackend::with_string(&mut text, size).into_drawing_area(), &view, range.clone())
-                    .map_err(|e| Error::invalid(out.display().to_string(), e))?;
+                strip(
+                    SVGBackend::with_string(&mut text, size).into_drawing_area(),
+                    &view,
+                    range.clone(),
+                )
+                .map_err(|e| Error::invalid(out.display().to_string(), e))?;
                 caql::checkpoint::write_atomic(out, text.as_bytes())?;
             } else {
-                via_temp(out, |tmp| strip(BitMapBackend::new(tmp, size).into_drawing_area(), &view, range.clone()))?;
+                via_temp(out, |tmp| {
+                    strip(
+                        BitMapBackend::new(tmp, size).into_drawing_area(),
+                        &view,
+                        range.clone(),
+                    )
+                })?;
             }
         }
     }
     if !cli.quiet {
-        eprintln!("drew trial {trial} of {} -> {}", path.display(), out.display());
+        eprintln!(
+            "drew trial {trial} of {} -> {}",
+            path.display(),
+            out.display()
+        );
     }
     Ok(())
 }

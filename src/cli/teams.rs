@@ -44,8 +44,12 @@ impl Learner {
         Team::Rules(self.rules.clone())
     }
     fn dir(&self, out: &Path) -> PathBuf {
-        out.join("runs")
-            .join(format!("{}-{}-s{}", self.sc.id, self.team().name(), self.seed))
+        out.join("runs").join(format!(
+            "{}-{}-s{}",
+            self.sc.id,
+            self.team().name(),
+            self.seed
+        ))
     }
 }
 
@@ -119,10 +123,17 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
                 let mut s = set.clone();
                 s.push(format!("learn.seed={seed}"));
                 s.push("game.robots=2".into());
-                let names: Vec<String> = rules.iter().map(|r| format!("\"{}\"", r.name())).collect();
+                let names: Vec<String> =
+                    rules.iter().map(|r| format!("\"{}\"", r.name())).collect();
                 s.push(format!("team.rules=[{}]", names.join(", ")));
-                let cfg = Config::from_text(Some(sc.config), &format!("configs/{}.toml", sc.id), &s)?;
-                learners.push(Learner { sc, seed, rules, cfg });
+                let cfg =
+                    Config::from_text(Some(sc.config), &format!("configs/{}.toml", sc.id), &s)?;
+                learners.push(Learner {
+                    sc,
+                    seed,
+                    rules,
+                    cfg,
+                });
             }
         }
     }
@@ -143,7 +154,15 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
         let game = super::game_of(&l.cfg)?;
         let trained = train_run(cli, &l.cfg, &l.dir(&a.out), true, false)?;
         let judge = |team: &Team| {
-            eval_stats(cli, &l.cfg, &game, team, &trained.theta, &trained.history, trained.transitions)
+            eval_stats(
+                cli,
+                &l.cfg,
+                &game,
+                team,
+                &trained.theta,
+                &trained.history,
+                trained.transitions,
+            )
         };
         let own = judge(&l.team())?;
         let mut on_theta = Vec::new();
@@ -165,7 +184,15 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
         learners.iter().map(run).collect::<Result<_>>()?
     };
     pb.finish_and_clear();
-    let doc = summary(&ids, &partners, &a.seeds, &learners, &done, a, started.elapsed().as_secs_f64());
+    let doc = summary(
+        &ids,
+        &partners,
+        &a.seeds,
+        &learners,
+        &done,
+        a,
+        started.elapsed().as_secs_f64(),
+    );
     caql::checkpoint::write_atomic(
         &a.out.join("teams.json"),
         serde_json::to_string_pretty(&doc)?.as_bytes(),
@@ -278,13 +305,20 @@ fn table_md(doc: &serde_json::Value) -> String {
         "Mean discounted return ± its spread over seeds {} (success, coordination, collisions per \
          trial). {} run, wall time {:.0} s on {} threads{}.\n",
         seeds.join(", "),
-        if doc["quick"].as_bool() == Some(true) { "Quick" } else { "Full" },
+        if doc["quick"].as_bool() == Some(true) {
+            "Quick"
+        } else {
+            "Full"
+        },
         doc["wall_s"].as_f64().unwrap_or(0.0),
         doc["threads"],
         match doc["set"].as_array() {
             Some(v) if !v.is_empty() => format!(
                 ", --set {}",
-                v.iter().filter_map(|x| x.as_str()).collect::<Vec<_>>().join(", ")
+                v.iter()
+                    .filter_map(|x| x.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
             _ => String::new(),
         }

@@ -33,12 +33,19 @@ pub fn trace(cli: &Session, a: &TraceArgs) -> Result<()> {
     if a.from >= cfg.eval.trials {
         return Err(Error::invalid(
             "--from",
-            format!("trial {} is past the protocol's {} trials (eval.trials)", a.from, cfg.eval.trials),
+            format!(
+                "trial {} is past the protocol's {} trials (eval.trials)",
+                a.from, cfg.eval.trials
+            ),
         )
         .into());
     }
     if a.out.is_dir() {
-        return Err(Usage(format!("-o {}: is a folder; give the trace file", a.out.display())).into());
+        return Err(Usage(format!(
+            "-o {}: is a folder; give the trace file",
+            a.out.display()
+        ))
+        .into());
     }
     let team = a.method.map_or_else(|| cfg.team(), Team::All);
     let rules: Vec<String> = (0..game.robots)
@@ -55,10 +62,18 @@ pub fn trace(cli: &Session, a: &TraceArgs) -> Result<()> {
         eval_seed: cfg.eval.seed,
         gamma: game.gamma,
         learnt_transitions: header.transitions,
-        delta: if team.is_qmdp() { 0.0 } else { cfg.delta(header.transitions) },
+        delta: if team.is_qmdp() {
+            0.0
+        } else {
+            cfg.delta(header.transitions)
+        },
     };
     let mut rec = Recorder::new(game.clone(), rules, head, a.keep, a.from, a.trials);
-    let pb = super::bar(cli, cfg.eval.trials as u64, &format!("trace {}", team.name()));
+    let pb = super::bar(
+        cli,
+        cfg.eval.trials as u64,
+        &format!("trace {}", team.name()),
+    );
     caql::learn::eval::evaluate_watched(
         &cfg,
         &game,

@@ -53,7 +53,15 @@ pub trait Watch {
     fn before(&mut self, first: usize, k: usize, envs: &mut Envs, done: &[bool]) -> Result<()>;
     /// After it: the decision and its outcome; `ran[i]` says trial `first + i` took the step,
     /// `still[i]` counts the steps its joint state has not changed.
-    fn after(&mut self, first: usize, k: usize, envs: &Envs, rewards: &[f64], ran: &[bool], still: &[usize]);
+    fn after(
+        &mut self,
+        first: usize,
+        k: usize,
+        envs: &Envs,
+        rewards: &[f64],
+        ran: &[bool],
+        still: &[usize],
+    );
     /// After each batch; returning false ends the evaluation there.
     fn batch_end(&mut self, first: usize, outcomes: &[Outcome]) -> Result<bool>;
 }
@@ -85,7 +93,9 @@ pub fn evaluate(
     device: &Device,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<EvalStats> {
-    evaluate_watched(cfg, game, team, theta, history, learnt_t, device, progress, &mut Blind)
+    evaluate_watched(
+        cfg, game, team, theta, history, learnt_t, device, progress, &mut Blind,
+    )
 }
 
 /// `evaluate`, with `watch` called around every step.

@@ -94,7 +94,13 @@ impl Why {
 }
 
 /// Robot `agent`'s own action under `rule`, exploration aside.
-fn own_action(rule: Rule, s: &Shared, agent: usize, in_d: &[bool], rng: &mut Stream) -> (usize, Why) {
+fn own_action(
+    rule: Rule,
+    s: &Shared,
+    agent: usize,
+    in_d: &[bool],
+    rng: &mut Stream,
+) -> (usize, Why) {
     let space = s.space;
     let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let greedy =
@@ -102,17 +108,17 @@ fn own_action(rule: Rule, s: &Shared, agent: usize, in_d: &[bool], rng: &mut Str
     let a = match rule {
         Rule::Caql => {
             let (a, b) = bap::bap_branch(
-            &Decision {
-                space,
-                agent,
-                plays: s.plays,
-                m: s.m,
-                k: s.k,
-                in_d,
-                uninformed: s.uninformed,
-            },
-            rng,
-        );
+                &Decision {
+                    space,
+                    agent,
+                    plays: s.plays,
+                    m: s.m,
+                    k: s.k,
+                    in_d,
+                    uninformed: s.uninformed,
+                },
+                rng,
+            );
             return (a, Why::Bap(b));
         }
         Rule::NoCoord => space.part(uniform_among(in_d.iter().copied(), rng), agent),

@@ -2,11 +2,11 @@
 //! backend and (when learning) the summed approximate Q-learning update of docs/model.md, "Learning".
 
 use super::policy::{self, Shared, Why};
-use crate::model::team::MAX_ROBOTS;
 use crate::abap::bap::JointSpace;
 use crate::abap::history::{BeliefKey, History, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, Team};
+use crate::model::team::MAX_ROBOTS;
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;

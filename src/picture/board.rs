@@ -51,7 +51,11 @@ pub fn draw_step<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
         s.reward
     );
     let mut flags = vec![format!("|D_t| = {}", s.d.len())];
-    flags.push(if s.coordinated { "in D_t".into() } else { "not in D_t".into() });
+    flags.push(if s.coordinated {
+        "in D_t".into()
+    } else {
+        "not in D_t".into()
+    });
     if s.collided {
         flags.push("collided".into());
     }
@@ -68,13 +72,16 @@ pub fn draw_step<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
         .map(|(i, c)| format!("{} {}", (b'A' + i as u8) as char, c.why))
         .collect();
     let line2 = format!("{}; {}", flags.join(", "), why.join(", "));
-    area.draw(&Text::new(line1, (6, 3), font.clone())).map_err(err)?;
+    area.draw(&Text::new(line1, (6, 3), font.clone()))
+        .map_err(err)?;
     area.draw(&Text::new(line2, (6, 15), ("sans-serif", 11).into_font()))
         .map_err(err)?;
     let (bw, bh) = v.board.size();
     let board = area.clone().shrink((0, CAPTION), (bw as u32, bh as u32));
     draw_board(&board, v, s)?;
-    let timeline = area.clone().shrink((0, CAPTION + bh), (area.dim_in_pixel().0, TIMELINE as u32));
+    let timeline = area
+        .clone()
+        .shrink((0, CAPTION + bh), (area.dim_in_pixel().0, TIMELINE as u32));
     draw_timeline(&timeline, v, at)
 }
 
@@ -88,7 +95,8 @@ fn draw_board<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, s: &S
         } else {
             RGBColor(170, 170, 170).stroke_width(2)
         };
-        area.draw(&PathElement::new(vec![p, q], style)).map_err(err)?;
+        area.draw(&PathElement::new(vec![p, q], style))
+            .map_err(err)?;
     }
     // Each robot's marginal as a strip of the cell.
     let mut marg = vec![vec![0.0f64; map.cells]; n];
@@ -109,8 +117,11 @@ fn draw_board<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, s: &S
             area.draw(&Rectangle::new([(l, top), (r, bottom)], fill.filled()))
                 .map_err(err)?;
         }
-        area.draw(&Rectangle::new([(l, t), (r, bt)], RGBColor(120, 120, 120).stroke_width(1)))
-            .map_err(err)?;
+        area.draw(&Rectangle::new(
+            [(l, t), (r, bt)],
+            RGBColor(120, 120, 120).stroke_width(1),
+        ))
+        .map_err(err)?;
     }
     // Goals: a ring in the robot's colour at the cell's corner.
     for (i, r) in map.robots.iter().enumerate().take(n) {
@@ -126,8 +137,10 @@ fn draw_board<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, s: &S
         }
         let (x, y) = b.robot_center(p.cell, i, n);
         let colour = rgb(ROBOT_RGB[i % 4]);
-        area.draw(&Circle::new((x, y), radius, colour.filled())).map_err(err)?;
-        area.draw(&Circle::new((x, y), radius, BLACK.stroke_width(1))).map_err(err)?;
+        area.draw(&Circle::new((x, y), radius, colour.filled()))
+            .map_err(err)?;
+        area.draw(&Circle::new((x, y), radius, BLACK.stroke_width(1)))
+            .map_err(err)?;
         let d = DIRS.iter().position(|&h| h == p.heading).unwrap_or(0);
         let (dx, dy) = [(0, -1), (1, 0), (0, 1), (-1, 0)][d];
         let from = (x + dx * radius / 2, y + dy * radius / 2);
@@ -144,8 +157,12 @@ fn draw_timeline<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
     let usable = w as i32 - 2 * MARGIN;
     let col = (usable / n).clamp(1, 12);
     let label = ("sans-serif", 11).into_font();
-    area.draw(&Text::new("reward, |D_t|, in D_t per step", (MARGIN, 2), label))
-        .map_err(err)?;
+    area.draw(&Text::new(
+        "reward, |D_t|, in D_t per step",
+        (MARGIN, 2),
+        label,
+    ))
+    .map_err(err)?;
     let (r0, r1, r2) = (16, 36, 60);
     for (k, s) in v.steps.iter().enumerate() {
         let x = MARGIN + k as i32 * col;
@@ -159,18 +176,34 @@ fn draw_timeline<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
         } else {
             RGBColor(200, 200, 200)
         };
-        area.draw(&Rectangle::new([(x, r0), (x + col - 1, r0 + 14)], reward.filled()))
-            .map_err(err)?;
+        area.draw(&Rectangle::new(
+            [(x, r0), (x + col - 1, r0 + 14)],
+            reward.filled(),
+        ))
+        .map_err(err)?;
         let frac = s.d.len() as f64 / v.joint_actions.max(1) as f64;
         let h = ((20.0 * frac).ceil() as i32).clamp(1, 20);
-        area.draw(&Rectangle::new([(x, r1 + 20 - h), (x + col - 1, r1 + 20)], RGBColor(90, 90, 160).filled()))
-            .map_err(err)?;
-        let c = if s.coordinated { RGBColor(0, 150, 60) } else { RGBColor(200, 30, 30) };
-        area.draw(&Rectangle::new([(x, r2), (x + col - 1, r2 + 12)], c.filled()))
-            .map_err(err)?;
+        area.draw(&Rectangle::new(
+            [(x, r1 + 20 - h), (x + col - 1, r1 + 20)],
+            RGBColor(90, 90, 160).filled(),
+        ))
+        .map_err(err)?;
+        let c = if s.coordinated {
+            RGBColor(0, 150, 60)
+        } else {
+            RGBColor(200, 30, 30)
+        };
+        area.draw(&Rectangle::new(
+            [(x, r2), (x + col - 1, r2 + 12)],
+            c.filled(),
+        ))
+        .map_err(err)?;
         if k == at {
-            area.draw(&Rectangle::new([(x - 1, r0 - 2), (x + col, r2 + 14)], BLACK.stroke_width(1)))
-                .map_err(err)?;
+            area.draw(&Rectangle::new(
+                [(x - 1, r0 - 2), (x + col, r2 + 14)],
+                BLACK.stroke_width(1),
+            ))
+            .map_err(err)?;
         }
     }
     Ok(())

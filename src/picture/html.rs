@@ -8,7 +8,10 @@ use crate::trace::{Header, Step};
 use std::fmt::Write as _;
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 /// The page for `steps` (one trial).
@@ -16,11 +19,22 @@ pub fn page(header: &Header, map: &Map, board: &Board, steps: &[Step]) -> String
     let (w, h) = board.size();
     let n = header.robots;
     let mut svg = String::new();
-    let _ = write!(svg, r#"<svg id="board" xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}">"#);
+    let _ = write!(
+        svg,
+        r#"<svg id="board" width="{w}" height="{h}" viewBox="0 0 {w} {h}">"#
+    );
     for l in &map.links {
         let (p, q) = (board.cell_center(l.a), board.cell_center(l.b));
-        let (colour, width) = if l.kind == Side::Door { ("#966428", 3) } else { ("#aaaaaa", 2) };
-        let _ = write!(svg, r#"<line x1="{}" y1="{}" x2="{}" y2="{}" stroke="{colour}" stroke-width="{width}"/>"#, p.0, p.1, q.0, q.1);
+        let (colour, width) = if l.kind == Side::Door {
+            ("#966428", 3)
+        } else {
+            ("#aaaaaa", 2)
+        };
+        let _ = write!(
+            svg,
+            r#"<line x1="{}" y1="{}" x2="{}" y2="{}" stroke="{colour}" stroke-width="{width}"/>"#,
+            p.0, p.1, q.0, q.1
+        );
     }
     for c in 0..map.cells {
         let (l, t, r, b) = board.cell_rect(c);
@@ -28,19 +42,38 @@ pub fn page(header: &Header, map: &Map, board: &Board, steps: &[Step]) -> String
         for i in 0..n {
             let top = t + i as i32 * strip;
             let bottom = if i + 1 == n { b } else { top + strip };
-            let _ = write!(svg, r##"<rect id="m{i}-{c}" x="{l}" y="{top}" width="{}" height="{}" fill="#ffffff"/>"##, r - l, bottom - top);
+            let _ = write!(
+                svg,
+                r##"<rect id="m{i}-{c}" x="{l}" y="{top}" width="{}" height="{}" fill="#ffffff"/>"##,
+                r - l,
+                bottom - top
+            );
         }
-        let _ = write!(svg, r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="none" stroke="#787878"><title>cell {c}</title></rect>"##, r - l, b - t);
+        let _ = write!(
+            svg,
+            r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="none" stroke="#787878"><title>cell {c}</title></rect>"##,
+            r - l,
+            b - t
+        );
     }
     for (i, r) in map.robots.iter().enumerate().take(n) {
         let (l, t, _, _) = board.cell_rect(r.goal);
         let (cr, cg, cb) = ROBOT_RGB[i % 4];
-        let _ = write!(svg, r#"<circle cx="{}" cy="{}" r="4" fill="none" stroke="rgb({cr},{cg},{cb})" stroke-width="2"/>"#, l + 6 + 9 * i as i32, t + 6);
+        let _ = write!(
+            svg,
+            r#"<circle cx="{}" cy="{}" r="4" fill="none" stroke="rgb({cr},{cg},{cb})" stroke-width="2"/>"#,
+            l + 6 + 9 * i as i32,
+            t + 6
+        );
     }
     let radius = Board::robot_radius(n);
     for i in 0..n {
         let (cr, cg, cb) = ROBOT_RGB[i % 4];
-        let _ = write!(svg, r#"<g id="robot{i}"><circle r="{radius}" fill="rgb({cr},{cg},{cb})" stroke="black"/><line id="tick{i}" x1="0" y1="0" x2="0" y2="{}" stroke="black" stroke-width="3"/></g>"#, -(radius + 5));
+        let _ = write!(
+            svg,
+            r#"<g id="robot{i}"><circle r="{radius}" fill="rgb({cr},{cg},{cb})" stroke="black"/><line id="tick{i}" x1="0" y1="0" x2="0" y2="{}" stroke="black" stroke-width="3"/></g>"#,
+            -(radius + 5)
+        );
     }
     svg.push_str("</svg>");
     // Per step, what the script needs: robots' drawing positions, marginals, the caption.
@@ -64,10 +97,20 @@ pub fn page(header: &Header, map: &Map, board: &Board, steps: &[Step]) -> String
             })
         })
         .collect();
-    let colours: Vec<String> = ROBOT_RGB.iter().map(|c| format!("[{},{},{}]", c.0, c.1, c.2)).collect();
+    let colours: Vec<String> = ROBOT_RGB
+        .iter()
+        .map(|c| format!("[{},{},{}]", c.0, c.1, c.2))
+        .collect();
     // `</` cannot end the script early: JSON's strings never hold a raw '<' after this.
-    let data = serde_json::to_string(&frames).unwrap_or_else(|_| "[]".into()).replace('<', "\\u003c");
-    let title = esc(&format!("{}: trial {} ({})", header.map_name, steps.first().map_or(0, |s| s.trial), header.team));
+    let data = serde_json::to_string(&frames)
+        .unwrap_or_else(|_| "[]".into())
+        .replace('<', "\\u003c");
+    let title = esc(&format!(
+        "{}: trial {} ({})",
+        header.map_name,
+        steps.first().map_or(0, |s| s.trial),
+        header.team
+    ));
     format!(
         r##"<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{title}</title>

@@ -18,7 +18,8 @@ pub const CAPTION: i32 = 28;
 pub const TIMELINE: i32 = 78;
 
 /// Robot colours, A first.
-pub const ROBOT_RGB: [(u8, u8, u8); 4] = [(210, 40, 40), (30, 90, 220), (0, 140, 60), (220, 130, 0)];
+pub const ROBOT_RGB: [(u8, u8, u8); 4] =
+    [(210, 40, 40), (30, 90, 220), (0, 140, 60), (220, 130, 0)];
 
 /// Registers the embedded DejaVu Sans as the `sans-serif` family, so that bitmap pictures carry
 /// their text on a machine without fonts. Idempotent.
@@ -57,7 +58,9 @@ impl Board {
         if cols > MAX_SIDE || rows > MAX_SIDE {
             return Err(crate::error::Error::invalid(
                 format!("map '{}'", map.name),
-                format!("its layout is {cols} x {rows} cells, more than caql render draws ({MAX_SIDE} a side)"),
+                format!(
+                    "its layout is {cols} x {rows} cells, more than caql render draws ({MAX_SIDE} a side)"
+                ),
             ));
         }
         Ok(Board { pos, cols, rows })

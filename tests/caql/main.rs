@@ -77,3 +77,4 @@ mod pomdp;
 mod resume;
 mod shaders;
 mod team;
+mod trace;

@@ -1,0 +1,381 @@
+//! `caql trace` and `caql render`: traces agree with the protocol, pictures put the robots
+//! where their cells are drawn, bitmaps carry their text, and the page plays in a browser.
+
+use super::*;
+use caql::config::{Method, Rule, Team};
+use caql::learn::eval::{evaluate, evaluate_watched};
+use caql::learn::train;
+use caql::trace::{Header, Keep, Line, Recorder};
+use std::process::Command;
+
+fn header() -> Header {
+    Header {
+        caql_version: "t".into(),
+        scenario: "small".into(),
+        map_name: "small".into(),
+        map_text: String::new(),
+        robots: 2,
+        team: "caql".into(),
+        horizon: 40,
+        eval_seed: 1,
+        gamma: 0.95,
+        learnt_transitions: 0,
+        delta: 0.0,
+    }
+}
+
+fn trials_of(lines: &[Line]) -> Vec<caql::trace::Trial> {
+    lines
+        .iter()
+        .filter_map(|l| match l {
+            Line::Trial(t) => Some(*t),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Trial i of a trace is trial i of the protocol, across batches and with a history that the
+/// trials extend.
+#[test]
+fn a_trace_agrees_with_the_evaluation() {
+    let g = game(2, CAMERA);
+    let mut c = Config::default();
+    c.learn.transitions = 3000;
+    c.learn.envs = 4;
+    c.abap.history = 400;
+    c.eval.trials = 23;
+    c.eval.batch = 7;
+    c.eval.horizon = 40;
+    let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    for (history, team) in [
+        (caql::config::EvalHistory::Frozen, Team::All(Method::Caql)),
+        (caql::config::EvalHistory::Extend, Team::All(Method::Caql)),
+        (
+            caql::config::EvalHistory::Frozen,
+            Team::Rules(vec![Rule::Caql, Rule::Random]),
+        ),
+    ] {
+        c.eval.history = history;
+        let stats = evaluate(
+            &c,
+            &g,
+            &team,
+            &t.theta,
+            &t.history,
+            t.transitions,
+            &Device::Cpu,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let mut rec = Recorder::new(
+            g.clone(),
+            vec!["caql".into(); 2],
+            header(),
+            Keep::All,
+            0,
+            usize::MAX,
+        );
+        evaluate_watched(
+            &c,
+            &g,
+            &team,
+            &t.theta,
+            &t.history,
+            t.transitions,
+            &Device::Cpu,
+            &mut |_, _| {},
+            &mut rec,
+        )
+        .unwrap();
+        let trials = trials_of(&rec.lines);
+        assert_eq!(trials.len(), 23);
+        assert!(trials.iter().enumerate().all(|(i, tr)| tr.trial == i));
+        let wins = trials.iter().filter(|t| t.success).count();
+        assert_eq!(
+            wins as f64 / 23.0,
+            stats.success,
+            "{history:?} {}",
+            team.name()
+        );
+        let mean = trials.iter().map(|t| t.discounted_return).sum::<f64>() / 23.0;
+        assert!(
+            (mean - stats.mean_return).abs() < 1e-12,
+            "{mean} vs {}",
+            stats.mean_return
+        );
+        // Each step line's reward, discounted, adds up to its trial's return.
+        for tr in &trials {
+            let ret: f64 = rec
+                .lines
+                .iter()
+                .filter_map(|l| match l {
+                    Line::Step(s) if s.trial == tr.trial => {
+                        Some(s.reward * 0.95f64.powi(s.t as i32))
+                    }
+                    _ => None,
+                })
+                .sum();
+            assert!((ret - tr.discounted_return).abs() < 1e-9);
+        }
+        // Only the failures, from trial 5 on, at most 3.
+        let mut failed = Recorder::new(
+            g.clone(),
+            vec!["caql".into(); 2],
+            header(),
+            Keep::Failed,
+            5,
+            3,
+        );
+        evaluate_watched(
+            &c,
+            &g,
+            &team,
+            &t.theta,
+            &t.history,
+            t.transitions,
+            &Device::Cpu,
+            &mut |_, _| {},
+            &mut failed,
+        )
+        .unwrap();
+        let want: Vec<usize> = trials
+            .iter()
+            .filter(|t| !t.success && t.trial >= 5)
+            .map(|t| t.trial)
+            .take(3)
+            .collect();
+        assert_eq!(
+            trials_of(&failed.lines)
+                .iter()
+                .map(|t| t.trial)
+                .collect::<Vec<_>>(),
+            want
+        );
+    }
+}
+
+fn caql_bin(args: &[&str]) -> (i32, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_caql"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("caql-trace-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A short ISR* run and a trace of its first two trials.
+fn traced(dir: &Path) -> PathBuf {
+    let run = dir.join("run");
+    let (code, _, err) = caql_bin(&[
+        "train",
+        "configs/isr.toml",
+        "-o",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "learn.transitions=4000",
+        "--set",
+        "learn.envs=8",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out = dir.join("t.jsonl");
+    let (code, _, err) = caql_bin(&[
+        "trace",
+        run.to_str().unwrap(),
+        "--trials",
+        "2",
+        "--set",
+        "eval.horizon=12",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    out
+}
+
+fn dark_pixels(img: &image::RgbImage, x0: u32, y0: u32, x1: u32, y1: u32) -> usize {
+    let mut n = 0;
+    for y in y0..y1.min(img.height()) {
+        for x in x0..x1.min(img.width()) {
+            let p = img.get_pixel(x, y).0;
+            n += (p.iter().map(|&v| v as u32).sum::<u32>() < 3 * 120) as usize;
+        }
+    }
+    n
+}
+
+#[test]
+fn a_rendered_step_puts_the_robots_on_their_cells_and_carries_text() {
+    let dir = scratch("render");
+    let trace = traced(&dir);
+    let (head, steps, trials) = caql::trace::read(&trace).unwrap();
+    assert_eq!(trials.len(), 2);
+    let map = Map::parse(&head.map_text, Path::new("header")).unwrap();
+    let board = caql::picture::Board::new(&map).unwrap();
+    let png = dir.join("s.png");
+    let (code, _, err) = caql_bin(&[
+        "render",
+        trace.to_str().unwrap(),
+        "--trial",
+        "0",
+        "--steps",
+        "6",
+        "-o",
+        png.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let img = image::open(&png).unwrap().to_rgb8();
+    let s = steps.iter().find(|s| s.trial == 0 && s.t == 6).unwrap();
+    for (i, p) in s.poses.iter().enumerate() {
+        let (x, y) = board.robot_center(p.cell, i, 2);
+        let px = img
+            .get_pixel(x as u32, (y + caql::picture::CAPTION) as u32)
+            .0;
+        let want = caql::picture::ROBOT_RGB[i];
+        assert_eq!((px[0], px[1], px[2]), want, "robot {i} at cell {}", p.cell);
+        // No disc of that robot in a cell it is not in.
+        let other = (0..map.cells)
+            .find(|&c| s.poses.iter().all(|q| q.cell != c))
+            .unwrap();
+        let (x, y) = board.robot_center(other, i, 2);
+        let px = img
+            .get_pixel(x as u32, (y + caql::picture::CAPTION) as u32)
+            .0;
+        assert_ne!((px[0], px[1], px[2]), want);
+    }
+    // The caption's text is drawn: dark pixels where a blank picture has none.
+    assert!(dark_pixels(&img, 0, 0, 300, 26) > 100, "no caption text");
+    let blank = image::RgbImage::from_pixel(300, 26, image::Rgb([255, 255, 255]));
+    assert_eq!(dark_pixels(&blank, 0, 0, 300, 26), 0);
+    // A gif has one frame per step; a strip of steps is one wide svg.
+    let gif = dir.join("a.gif");
+    let (code, _, err) = caql_bin(&[
+        "render",
+        trace.to_str().unwrap(),
+        "--trial",
+        "1",
+        "-o",
+        gif.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    use image::AnimationDecoder;
+    let frames = image::codecs::gif::GifDecoder::new(std::fs::File::open(&gif).unwrap())
+        .unwrap()
+        .into_frames()
+        .count();
+    assert_eq!(frames, steps.iter().filter(|s| s.trial == 1).count());
+    let svg = dir.join("strip.svg");
+    let (code, _, err) = caql_bin(&[
+        "render",
+        trace.to_str().unwrap(),
+        "--steps",
+        "0..3",
+        "-o",
+        svg.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        std::fs::read_to_string(&svg)
+            .unwrap()
+            .contains("trial 0 step 2")
+    );
+}
+
+/// A learning curve's PNG holds its title, axis labels and tick labels.
+#[test]
+fn plot_pngs_carry_their_words() {
+    let dir = scratch("plot");
+    let run = dir.join("run");
+    let (code, _, err) = caql_bin(&[
+        "train",
+        "configs/isr.toml",
+        "-o",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "learn.transitions=3000",
+        "--set",
+        "learn.log_every=500",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = caql_bin(&[
+        "plot",
+        run.to_str().unwrap(),
+        "-o",
+        dir.join("c").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let img = image::open(dir.join("c.png")).unwrap().to_rgb8();
+    // Title band, and the y tick-label band left of the axis.
+    assert!(dark_pixels(&img, 200, 0, 600, 45) > 150, "no title");
+    assert!(dark_pixels(&img, 0, 60, 85, 440) > 150, "no tick labels");
+}
+
+#[test]
+fn the_page_plays_every_step_in_a_headless_browser() {
+    let chromium = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+        .into_iter()
+        .find(|p| Path::new(p).exists());
+    let Some(chromium) = chromium else {
+        if std::env::var("CAQL_REQUIRE_CHROMIUM").as_deref() == Ok("1") {
+            panic!("CAQL_REQUIRE_CHROMIUM=1 but no Chromium at /usr/bin/chromium");
+        }
+        eprintln!("skipped: no Chromium at /usr/bin/chromium (.ci/run installs it)");
+        return;
+    };
+    let dir = scratch("html");
+    let trace = traced(&dir);
+    let (_, steps, _) = caql::trace::read(&trace).unwrap();
+    let n = steps.iter().filter(|s| s.trial == 0).count();
+    let page = dir.join("p.html");
+    let (code, _, err) = caql_bin(&[
+        "render",
+        trace.to_str().unwrap(),
+        "-o",
+        page.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&page).unwrap();
+    assert!(
+        !text.contains("http://") && !text.contains("https://") && !text.contains(" src="),
+        "the page must need nothing outside it"
+    );
+    let profile = dir.join("profile");
+    let o = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--virtual-time-budget=10000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg("--dump-dom")
+        .arg(format!("file://{}#selftest", page.display()))
+        .output()
+        .unwrap();
+    let dom = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        dom.contains(&format!("selftest {n} of {n}")),
+        "the slider did not reach every step: {}",
+        &dom[dom.len().saturating_sub(600)..]
+    );
+    assert!(
+        dom.contains(r#"<pre id="errors"></pre>"#),
+        "script errors: {dom}"
+    );
+}
