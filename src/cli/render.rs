@@ -11,6 +11,8 @@ use std::path::Path;
 
 /// The most steps a still picture puts side by side.
 pub const MAX_STRIP: usize = 16;
+/// The most pixels a bitmap picture (all of a strip, one animation frame) may hold.
+pub const MAX_PIXELS: u64 = 40_000_000;
 /// Milliseconds per animation frame.
 const FRAME_MS: u32 = 400;
 
@@ -172,6 +174,14 @@ pub fn render(
     let still = matches!(ext.as_str(), "svg" | "png");
     let range = step_range(spec, steps.len(), still)?;
     let (fw, fh) = board::frame_size(&board);
+    let panels = if still { range.len() as u64 } else { 1 };
+    if ext != "html" && ext != "svg" && fw as u64 * fh as u64 * panels > MAX_PIXELS {
+        return Err(Error::invalid(
+            "-o",
+            format!("{}: {panels} picture(s) of {fw} x {fh} pixels pass the {MAX_PIXELS} a bitmap may hold; draw fewer steps or an .svg", out.display()),
+        )
+        .into());
+    }
     match ext.as_str() {
         "html" => {
             let page = html::page(&header, &map, &board, &steps[range]);

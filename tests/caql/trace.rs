@@ -379,3 +379,73 @@ fn the_page_plays_every_step_in_a_headless_browser() {
         "script errors: {dom}"
     );
 }
+
+/// Bad arguments and damaged traces: exit status 2, one line naming the flag, file or line,
+/// and no picture left behind.
+#[test]
+fn bad_traces_and_flags_are_refused() {
+    let dir = scratch("bad");
+    let trace = traced(&dir);
+    let t = trace.to_str().unwrap();
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let garbled = dir.join("garbled.jsonl");
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines[3] = "{\"kind\":\"step\",\"trial\":0";
+    std::fs::write(&garbled, lines.join("\n")).unwrap();
+    let headless = dir.join("headless.jsonl");
+    std::fs::write(
+        &headless,
+        text.lines().skip(1).collect::<Vec<_>>().join("\n"),
+    )
+    .unwrap();
+    let outside = dir.join("outside.jsonl");
+    std::fs::write(&outside, text.replacen("\"cell\":", "\"cell\":9999", 1)).unwrap();
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let out = dir.join("never.png");
+    let o = out.to_str().unwrap();
+    for (args, names) in [
+        (vec!["trace", r, "--trials", "0", "-o", o], "--trials"),
+        (vec!["trace", r, "--from", "999999", "-o", o], "--from"),
+        (
+            vec!["trace", r, "--rules", "caql,nobody", "-o", o],
+            "--rules",
+        ),
+        (
+            vec!["render", t, "-o", dir.join("x.bmp").to_str().unwrap()],
+            "-o",
+        ),
+        (vec!["render", t, "--steps", "5..2", "-o", o], "--steps"),
+        (vec!["render", t, "--steps", "x", "-o", o], "--steps"),
+        (vec!["render", t, "--steps", "0..99", "-o", o], "--steps"),
+        (vec!["render", t, "--trial", "7", "-o", o], "--trial"),
+        (
+            vec!["render", garbled.to_str().unwrap(), "-o", o],
+            "garbled.jsonl:4",
+        ),
+        (
+            vec!["render", headless.to_str().unwrap(), "-o", o],
+            "headless.jsonl:1",
+        ),
+        (
+            vec!["render", outside.to_str().unwrap(), "-o", o],
+            "outside.jsonl",
+        ),
+        (
+            vec!["render", dir.join("none.jsonl").to_str().unwrap(), "-o", o],
+            "none.jsonl",
+        ),
+    ] {
+        let (code, _, err) = caql_bin(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert!(err.contains(names), "{args:?}: {err}");
+    }
+    let left: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("never") || n.contains("x.bmp") || n.contains(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
