@@ -24,6 +24,25 @@ impl JointSpace {
         let place = self.own.pow(i as u32);
         (u as usize - self.part(u, i) * place + a * place) as u32
     }
+    /// Whether D (its members, sorted) holds two joint actions whose parts do not combine: some
+    /// mix of them, each agent's part taken from one or the other, is not in D. That is where
+    /// agents that pick members of D independently can miscoordinate.
+    pub fn conflict(&self, members: &[u32]) -> bool {
+        for (k, &u) in members.iter().enumerate() {
+            for &v in &members[k + 1..] {
+                for pick in 1..(1u32 << self.agents) - 1 {
+                    let mut mix = u;
+                    for i in (0..self.agents).filter(|i| pick >> i & 1 == 1) {
+                        mix = self.with_part(mix, i, self.part(v, i));
+                    }
+                    if members.binary_search(&mix).is_err() {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
+    }
     /// The others' profile: `u` with agent `i`'s part zeroed.
     pub fn others(&self, u: u32, i: usize) -> u32 {
         self.with_part(u, i, 0)

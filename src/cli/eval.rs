@@ -142,7 +142,7 @@ pub(crate) fn eval_run(
         );
     } else {
         println!(
-            "{} on {}: discounted return {:.3} ± {:.3}, success {:.2}%, coordination {:.1}%, collisions/trial {:.2}, first step colliding {:.2}%, failed stalled {:.2}% ({} trials of {} steps)",
+            "{} on {}: discounted return {:.3} ± {:.3}, success {:.2}%, coordination {:.1}%, collisions/trial {:.2}, first step colliding {:.2}%, failed stalled {:.2}%, conflicts in D_t {:.1}% of steps ({} trials of {} steps)",
             team.name(),
             game.map.name,
             s.mean_return,
@@ -152,6 +152,7 @@ pub(crate) fn eval_run(
             s.collisions_per_trial,
             100.0 * s.first_step_collisions,
             100.0 * s.stalled_failures,
+            100.0 * s.conflict_steps,
             s.trials,
             cfg.eval.horizon
         );

@@ -225,6 +225,7 @@ fn over_seeds(stats: &[&EvalStats]) -> serde_json::Value {
         "success": mean(&|s| s.success),
         "coordination": mean(&|s| s.coordination),
         "collisions_per_trial": mean(&|s| s.collisions_per_trial),
+        "conflict_steps": mean(&|s| s.conflict_steps),
         "trials_per_seed": stats[0].trials,
     })
 }

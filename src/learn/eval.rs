@@ -27,6 +27,10 @@ pub struct EvalStats {
     /// state as it is, or collides, at a belief that no longer changes.
     #[serde(default)]
     pub stalled_failures: f64,
+    /// Share of steps whose D_t holds two joint actions that do not combine into members of
+    /// D_t (`JointSpace::conflict`): where independent picks can miscoordinate.
+    #[serde(default)]
+    pub conflict_steps: f64,
 }
 
 /// The rules that judge CAQL's own theta, history and D_t beside ABAP in `reproduce` and
@@ -126,7 +130,7 @@ pub fn evaluate_watched(
     let mut hist = history.clone();
     let (mut returns, mut successes, mut coord, mut steps, mut collisions) =
         (Vec::with_capacity(ev.trials), 0usize, 0u64, 0u64, 0u64);
-    let (mut first_collisions, mut stalled) = (0u64, 0u64);
+    let (mut first_collisions, mut stalled, mut conflicts) = (0u64, 0u64, 0u64);
     let mut first = 0;
     let mut clock = learnt_t;
     while first < ev.trials {
@@ -162,6 +166,9 @@ pub fn evaluate_watched(
                 first_collisions += s.collisions;
             }
             steps += done.iter().filter(|d| !**d).count() as u64;
+            conflicts += (0..b)
+                .filter(|&i| !done[i] && envs.space.conflict(&envs.d_members(i)))
+                .count() as u64;
             for i in 0..b {
                 if !done[i] {
                     steps_taken[i] += 1;
@@ -212,5 +219,6 @@ pub fn evaluate_watched(
         collisions_per_trial: collisions as f64 / n,
         first_step_collisions: first_collisions as f64 / n,
         stalled_failures: stalled as f64 / n,
+        conflict_steps: conflicts as f64 / steps.max(1) as f64,
     })
 }

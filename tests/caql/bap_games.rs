@@ -230,3 +230,21 @@ fn bap_locks_onto_a_scripted_partners_convention() {
         }
     }
 }
+
+/// D conflicts when two members' parts do not combine into members: the penalty game's two
+/// optima do ((0,2) and (2,0) are not optimal), the weak game's do not (agent 1 plays 0 in both).
+#[test]
+fn conflicts_in_d_are_pairs_whose_parts_do_not_combine() {
+    let space = JointSpace { agents: 2, own: 3 };
+    let members = |d: Vec<bool>| -> Vec<u32> { (0..9).filter(|&u| d[u as usize]).collect() };
+    assert!(space.conflict(&members(optimal_set(PENALTY))));
+    assert!(!space.conflict(&members(optimal_set(WEAK))));
+    assert!(!space.conflict(&members(optimal_set(CLIMBING))));
+    // All four mixes of {0, 1} x {0, 1} present: no conflict; drop one: a conflict.
+    let square: Vec<u32> = vec![0, 1, 3, 4];
+    assert!(!space.conflict(&square));
+    assert!(space.conflict(&[0, 4]));
+    let three = JointSpace { agents: 3, own: 2 };
+    assert!(!three.conflict(&(0..8).collect::<Vec<u32>>()));
+    assert!(three.conflict(&[0, 7]));
+}
