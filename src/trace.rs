@@ -77,6 +77,8 @@ pub struct Step {
     pub choices: Vec<Choice>,
     pub joint_action: u32,
     pub coordinated: bool,
+    /// D_t holds two members whose parts do not combine (`JointSpace::conflict`).
+    pub conflict: bool,
     pub reward: f64,
     pub collided: bool,
     pub goal: bool,
@@ -254,6 +256,7 @@ impl Watch for Recorder {
                 marginals,
                 q: envs.q_row(i).to_vec(),
                 coordinated: d.contains(&u),
+                conflict: space.conflict(&d),
                 d,
                 plays: envs.plays(i).to_vec(),
                 choices,

@@ -51,6 +51,9 @@ pub fn draw_step<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
         s.reward
     );
     let mut flags = vec![format!("|D_t| = {}", s.d.len())];
+    if s.conflict {
+        flags.push("conflict".into());
+    }
     flags.push(if s.coordinated {
         "in D_t".into()
     } else {
@@ -177,14 +180,14 @@ fn draw_timeline<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
             RGBColor(200, 200, 200)
         };
         area.draw(&Rectangle::new(
-            [(x, r0), (x + col - 1, r0 + 14)],
+            [(x, r0), (x + col, r0 + 14)],
             reward.filled(),
         ))
         .map_err(err)?;
         let frac = s.d.len() as f64 / v.joint_actions.max(1) as f64;
         let h = ((20.0 * frac).ceil() as i32).clamp(1, 20);
         area.draw(&Rectangle::new(
-            [(x, r1 + 20 - h), (x + col - 1, r1 + 20)],
+            [(x, r1 + 20 - h), (x + col, r1 + 20)],
             RGBColor(90, 90, 160).filled(),
         ))
         .map_err(err)?;
@@ -194,7 +197,7 @@ fn draw_timeline<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
             RGBColor(200, 30, 30)
         };
         area.draw(&Rectangle::new(
-            [(x, r2), (x + col - 1, r2 + 12)],
+            [(x, r2), (x + col, r2 + 12)],
             c.filled(),
         ))
         .map_err(err)?;
