@@ -73,4 +73,13 @@ if __name__ == "__main__":
             [(x, 6, "N") for x in (2, 9, 15)] + [(x, 6, "S") for x in (3, 10, 16)] + [(0, 3, "W"), (0, 9, "W"), (18, 3, "E"), (18, 9, "E")] + \
             [(6, 3, "E"), (6, 9, "E"), (12, 3, "W"), (12, 9, "W"), (6, 2, "W"), (12, 2, "E"), (6, 10, "W"), (12, 10, "E")] + \
             [(x, 0, "S") for x in (4, 10, 14)] + [(x, 12, "N") for x in (4, 10, 14)]
+    write("configs/maps/cmu-follow.map.in", "CMU*", "", corr, rooms, [])
+    # CMU* for the crossing trips: the same three halls and rooms, joined end to end (the east
+    # ends of the first two, the west ends of the last two) so that one route winds through
+    # all three, long enough for the paper's CMU figure. (The grid above never joined its
+    # vertical corridors to the halls: each hall is a part of its own.)
+    corr = [(0, 0, 18, 0), (0, 6, 18, 6), (0, 12, 18, 12), (18, 0, 18, 6), (0, 6, 0, 12)]
+    rooms = [(x, 0, "N") for x in range(1, 18, 3)] + [(x, 12, "S") for x in range(1, 18, 3)] + \
+            [(x, 6, "N") for x in (2, 9, 15)] + [(x, 6, "S") for x in (3, 10, 16)] + [(18, 3, "E"), (0, 9, "W")] + \
+            [(x, 0, "S") for x in (4, 10, 14)] + [(x, 12, "N") for x in (4, 10, 14)]
     write("configs/maps/cmu.map.in", "CMU*", "", corr, rooms, [])

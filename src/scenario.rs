@@ -16,27 +16,29 @@ pub struct Scenario {
     pub paper: ((f64, f64), (f64, f64)),
 }
 
+/// The six buildings with crossing trips: A and B head-on along one corridor, trips of the
+/// paper's length (docs/model.md, "Scenarios and maps"). The default everywhere.
 pub const SCENARIOS: [Scenario; 6] = [
     Scenario {
         id: "isr",
         label: "ISR*",
         text: include_str!("../configs/maps/isr.map"),
         config: include_str!("../configs/isr.toml"),
-        paper: ((9.916, 100.0), (5.976, 100.0)),
+        paper: ((9.916, 100.0), (5.976, 100.00)),
     },
     Scenario {
         id: "mit",
         label: "MIT",
         text: include_str!("../configs/maps/mit.map"),
         config: include_str!("../configs/mit.toml"),
-        paper: ((6.963, 100.0), (3.992, 100.0)),
+        paper: ((6.963, 100.0), (3.992, 100.00)),
     },
     Scenario {
         id: "pentagon",
         label: "PENTAGON",
         text: include_str!("../configs/maps/pentagon.map"),
         config: include_str!("../configs/pentagon.toml"),
-        paper: ((9.275, 100.0), (5.036, 100.0)),
+        paper: ((9.275, 100.0), (5.036, 100.00)),
     },
     Scenario {
         id: "cit",
@@ -61,8 +63,60 @@ pub const SCENARIOS: [Scenario; 6] = [
     },
 ];
 
+/// The earlier start and goal sets, in which B follows A (`<id>-follow`): Table I and the
+/// studies in `results/` and docs/experiments.md were measured on these.
+pub const FOLLOW: [Scenario; 6] = [
+    Scenario {
+        id: "isr-follow",
+        label: "ISR* follow",
+        text: include_str!("../configs/maps/isr-follow.map"),
+        config: include_str!("../configs/isr-follow.toml"),
+        paper: ((9.916, 100.0), (5.976, 100.00)),
+    },
+    Scenario {
+        id: "mit-follow",
+        label: "MIT follow",
+        text: include_str!("../configs/maps/mit-follow.map"),
+        config: include_str!("../configs/mit-follow.toml"),
+        paper: ((6.963, 100.0), (3.992, 100.00)),
+    },
+    Scenario {
+        id: "pentagon-follow",
+        label: "PENTAGON follow",
+        text: include_str!("../configs/maps/pentagon-follow.map"),
+        config: include_str!("../configs/pentagon-follow.toml"),
+        paper: ((9.275, 100.0), (5.036, 100.00)),
+    },
+    Scenario {
+        id: "cit-follow",
+        label: "CIT follow",
+        text: include_str!("../configs/maps/cit-follow.map"),
+        config: include_str!("../configs/cit-follow.toml"),
+        paper: ((5.900, 100.0), (3.666, 99.90)),
+    },
+    Scenario {
+        id: "suny-follow",
+        label: "SUNY follow",
+        text: include_str!("../configs/maps/suny-follow.map"),
+        config: include_str!("../configs/suny-follow.toml"),
+        paper: ((1.800, 100.0), (0.090, 94.85)),
+    },
+    Scenario {
+        id: "cmu-follow",
+        label: "CMU* follow",
+        text: include_str!("../configs/maps/cmu-follow.map"),
+        config: include_str!("../configs/cmu-follow.toml"),
+        paper: ((1.628, 100.0), (0.438, 99.10)),
+    },
+];
+
+/// Every scenario: the crossing sets, then the follow sets.
+pub fn all() -> impl Iterator<Item = &'static Scenario> {
+    SCENARIOS.iter().chain(FOLLOW.iter())
+}
+
 pub fn find(id: &str) -> Option<&'static Scenario> {
-    SCENARIOS.iter().find(|s| s.id == id)
+    all().find(|s| s.id == id)
 }
 
 /// A scenario id or a map file path.
@@ -77,7 +131,7 @@ pub fn load_map(name: &str) -> Result<Map> {
         // A path: a missing file is reported as one, not as an unknown scenario.
         return Map::read(p);
     }
-    let ids: Vec<&str> = SCENARIOS.iter().map(|s| s.id).collect();
+    let ids: Vec<&str> = all().map(|s| s.id).collect();
     Err(Error::invalid(
         "scenario",
         format!(

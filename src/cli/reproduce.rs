@@ -52,8 +52,7 @@ pub fn reproduce(
             }
         }
         // Table I's order, whatever the order given.
-        scenario::SCENARIOS
-            .iter()
+        scenario::all()
             .filter(|s| only.iter().any(|o| o == s.id))
             .map(|s| s.id.to_string())
             .collect()

@@ -9,11 +9,11 @@ pub(crate) fn scenarios(cli: &Session) -> Result<()> {
     let mut rows = Vec::new();
     if !cli.json {
         println!(
-            "{:<9} {:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+            "{:<16} {:<16} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
             "id", "name", "cells", "states", "joint states", "actions", "belief", "theta"
         );
     }
-    for s in &scenario::SCENARIOS {
+    for s in scenario::all() {
         let map = scenario::load_map(s.id)?;
         let game = TeamGame::new(
             map,
@@ -31,7 +31,7 @@ pub(crate) fn scenarios(cli: &Session) -> Result<()> {
             rows.push(serde_json::json!({"id": s.id, "label": s.label, "cells": game.map.cells, "robot_states": game.s1, "joint_states": game.valid_joint_states(), "joint_state_indices": game.joint_states, "joint_actions": game.joint_actions, "belief_bytes": belief, "theta_bytes": theta}));
         } else {
             println!(
-                "{:<9} {:<9} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
+                "{:<16} {:<16} {:>5} {:>7} {:>12} {:>7} {:>12} {:>12}",
                 s.id,
                 s.label,
                 game.map.cells,

@@ -1,5 +1,6 @@
 //! Drawing a map in the terminal: cells at their layout positions, links between
-//! neighbouring positions (`-`/`|` open, `=`/`:` door), robots' starts (`A>`) and goals (`a*`).
+//! neighbouring positions (`-`/`|` open, `=`/`:` door), robots' starts (`A>`) and goals (`a*`),
+//! `A>b*` where one robot's start is another's goal.
 
 use caql::model::map::{Map, Side};
 use std::fmt::Write as _;
@@ -57,13 +58,22 @@ pub fn draw(map: &Map) -> caql::error::Result<String> {
     for c in 0..map.cells {
         let (x, y) = at(c);
         let mut label = format!("{c:>3}");
+        let (mut start, mut goal) = (None, None);
         for (i, r) in map.robots.iter().enumerate() {
             let letter = (b'A' + i as u8) as char;
             if r.start == c {
-                label = format!("{letter}>{c}");
-            } else if r.goal == c {
-                label = format!("{}*{c}", letter.to_ascii_lowercase());
+                start = Some(letter);
             }
+            if r.goal == c {
+                goal = Some(letter.to_ascii_lowercase());
+            }
+        }
+        match (start, goal) {
+            // One robot's start is another's goal on crossing trips: both marks, no number.
+            (Some(s), Some(g)) => label = format!("{s}>{g}*"),
+            (Some(s), None) => label = format!("{s}>{c}"),
+            (None, Some(g)) => label = format!("{g}*{c}"),
+            (None, None) => {}
         }
         for (k, ch) in label.chars().take(W - 1).enumerate() {
             grid[y][x + k] = ch;

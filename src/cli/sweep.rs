@@ -293,8 +293,7 @@ pub fn report(cli: &Session, runs: &[PathBuf], out: Option<&Path>) -> Result<()>
     maps.dedup();
     // The shipped scenarios in Table I's order, then any other map by name.
     let rank = |map: &String| {
-        scenario::SCENARIOS
-            .iter()
+        scenario::all()
             .position(|s| s.label == map)
             .unwrap_or(usize::MAX)
     };

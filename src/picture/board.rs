@@ -196,11 +196,8 @@ fn draw_timeline<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, v: &View, at
         } else {
             RGBColor(200, 30, 30)
         };
-        area.draw(&Rectangle::new(
-            [(x, r2), (x + col, r2 + 12)],
-            c.filled(),
-        ))
-        .map_err(err)?;
+        area.draw(&Rectangle::new([(x, r2), (x + col, r2 + 12)], c.filled()))
+            .map_err(err)?;
         if k == at {
             area.draw(&Rectangle::new(
                 [(x - 1, r0 - 2), (x + col, r2 + 14)],

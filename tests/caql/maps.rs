@@ -11,7 +11,7 @@ fn no_scenario_parks_a_robot_in_the_other_ones_way() {
     // The leader (A) resting on its goal cell must not lie on the follower's path, nor within
     // reach (two cells ahead) of any of its forward moves: the collision rule would then
     // block the follower for good, and only A leaving its goal again could free it.
-    for s in &scenario::SCENARIOS {
+    for s in scenario::all() {
         let m = scenario::load_map(s.id).unwrap();
         let (home, mover) = (0, 1);
         let parked = m.robots[home].goal;
@@ -33,7 +33,7 @@ fn no_scenario_parks_a_robot_in_the_other_ones_way() {
 
 #[test]
 fn every_scenario_has_sharing_paths() {
-    for s in &scenario::SCENARIOS {
+    for s in scenario::all() {
         let m = scenario::load_map(s.id).unwrap();
         let a = m
             .shortest_path(m.robots[0].start, m.robots[0].goal)
