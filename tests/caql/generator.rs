@@ -66,9 +66,9 @@ fn import_round_trips_and_refuses_other_families() {
 
 #[test]
 fn stand_ins_are_of_the_family() {
-    for id in ["isr", "cmu"] {
+    for id in ["isr", "cmu", "isr-follow", "cmu-follow"] {
         let m = scenario::load_map(id).unwrap();
-        assert!(m.name.ends_with('*'));
+        assert!(m.name.contains('*'));
         let g = navigation::file_model(&m);
         for a in 0..4 {
             for s in 0..g.states() {
@@ -78,5 +78,6 @@ fn stand_ins_are_of_the_family() {
         }
     }
     assert!((40..=46).contains(&scenario::load_map("isr").unwrap().cells));
-    assert!((125..=140).contains(&scenario::load_map("cmu").unwrap().cells));
+    assert!((125..=140).contains(&scenario::load_map("cmu-follow").unwrap().cells));
+    assert!((85..=100).contains(&scenario::load_map("cmu").unwrap().cells));
 }

@@ -139,8 +139,8 @@ fn evaluate_rule(g: &Arc<TeamGame>, method: Method, theta: &[f32]) -> caql::lear
 
 #[test]
 fn evaluation_counts_the_trials_whose_first_move_collides() {
-    // ISR*'s robot B starts right behind A, as on every shipped map.
-    let g = game_on(scenario::load_map("isr").unwrap(), 2, CAMERA);
+    // In ISR*'s follow set robot B starts right behind A.
+    let g = game_on(scenario::load_map("isr-follow").unwrap(), 2, CAMERA);
     let start = g.decode(g.start_state());
     let na = g.joint_actions;
     let colliding = (0..na)
@@ -334,15 +334,15 @@ fn a_huge_step_size_no_longer_diverges() {
     }
 }
 
-/// On the smallest shipped map, learning with thousands of environments keeps up with learning
-/// with a few, for the same transitions. Summing E updates from one theta overshot and broke
-/// down here (return about -116 at E = 2048 against 9.7 at E = 8).
+/// On the smallest shipped map (its follow set), learning with thousands of environments keeps
+/// up with learning with a few, for the same transitions. Summing E updates from one theta
+/// overshot and broke down here (return about -116 at E = 2048 against 9.7 at E = 8).
 #[test]
 fn learning_at_large_e_keeps_up_with_small_e() {
-    let g = game_on(scenario::load_map("isr").unwrap(), 2, CAMERA);
+    let g = game_on(scenario::load_map("isr-follow").unwrap(), 2, CAMERA);
     let run = |envs: usize| {
         let mut c = Config::default();
-        c.game.scenario = "isr".into();
+        c.game.scenario = "isr-follow".into();
         c.learn.envs = envs;
         c.learn.transitions = 200_000;
         c.learn.log_every = 50_000;
