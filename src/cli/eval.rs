@@ -19,16 +19,48 @@ pub(crate) fn eval_stats(
     history: &caql::abap::history::History,
     t: u64,
 ) -> Result<EvalStats> {
+    eval_watched(
+        cli,
+        cfg,
+        game,
+        team,
+        theta,
+        history,
+        t,
+        "eval",
+        &mut caql::learn::eval::Blind,
+    )
+}
+
+/// `eval_stats` with `watch` looking on, under a bar labelled `what`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn eval_watched(
+    cli: &Session,
+    cfg: &Config,
+    game: &Arc<TeamGame>,
+    team: &Team,
+    theta: &[f32],
+    history: &caql::abap::history::History,
+    t: u64,
+    what: &str,
+    watch: &mut dyn caql::learn::eval::Watch,
+) -> Result<EvalStats> {
     let pb = bar(
         cli,
         cfg.eval.trials as u64,
-        &format!("eval {}", team.name()),
+        &format!("{what} {}", team.name()),
     );
-    let device = device(cli)?;
-    let s =
-        caql::learn::eval::evaluate(cfg, game, team, theta, history, t, device, &mut |d, _| {
-            pb.set_position(d)
-        })?;
+    let s = caql::learn::eval::evaluate_watched(
+        cfg,
+        game,
+        team,
+        theta,
+        history,
+        t,
+        device(cli)?,
+        &mut |d, _| pb.set_position(d),
+        watch,
+    )?;
     pb.finish_and_clear();
     Ok(s)
 }
@@ -40,6 +72,13 @@ pub(crate) struct Loaded {
     pub header: checkpoint::Header,
     pub theta: Vec<f32>,
     pub history: caql::abap::history::History,
+}
+
+impl Loaded {
+    /// The run's own team unless `--method` (or `--rules`, `--set team.rules`) says otherwise.
+    pub fn team(&self, method: Option<Method>) -> Team {
+        method.map_or_else(|| self.cfg.team(), Team::All)
+    }
 }
 
 /// Reads `run` (a folder, or a params.bin or checkpoint.bin in one) with `set` and `--rules`.
@@ -102,15 +141,15 @@ pub(crate) fn eval_run(
         )
         .into());
     }
+    let loaded = load_run(run, set, rules)?;
+    let team = loaded.team(method);
     let Loaded {
         cfg,
         game,
         header,
         theta,
         history,
-    } = load_run(run, set, rules)?;
-    // The run's own team unless --method or --rules (or --set team.rules) says otherwise.
-    let team = method.map_or_else(|| cfg.team(), Team::All);
+    } = loaded;
     let s = eval_stats(
         cli,
         &cfg,

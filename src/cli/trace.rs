@@ -1,9 +1,9 @@
 //! `caql trace`: the protocol's trials replayed step by step into a JSON-lines file.
 
 use super::eval::{Loaded, load_run};
-use super::{Session, Usage, device};
+use super::{Session, Usage};
 use anyhow::Result;
-use caql::config::{Method, Team};
+use caql::config::Method;
 use caql::error::Error;
 use caql::trace::{Header, Keep, Recorder};
 use std::path::Path;
@@ -23,13 +23,15 @@ pub fn trace(cli: &Session, a: &TraceArgs) -> Result<()> {
     if a.trials == 0 {
         return Err(Error::invalid("--trials", "must be at least 1").into());
     }
+    let loaded = load_run(a.run, a.set, a.rules)?;
+    let team = loaded.team(a.method);
     let Loaded {
         cfg,
         game,
         header,
         theta,
         history,
-    } = load_run(a.run, a.set, a.rules)?;
+    } = loaded;
     if a.from >= cfg.eval.trials {
         return Err(Error::invalid(
             "--from",
@@ -47,7 +49,6 @@ pub fn trace(cli: &Session, a: &TraceArgs) -> Result<()> {
         ))
         .into());
     }
-    let team = a.method.map_or_else(|| cfg.team(), Team::All);
     let rules: Vec<String> = (0..game.robots)
         .map(|i| team.rule(i).map_or(team.name(), |r| r.name().to_string()))
         .collect();
@@ -69,23 +70,17 @@ pub fn trace(cli: &Session, a: &TraceArgs) -> Result<()> {
         },
     };
     let mut rec = Recorder::new(game.clone(), rules, head, a.keep, a.from, a.trials);
-    let pb = super::bar(
+    super::eval::eval_watched(
         cli,
-        cfg.eval.trials as u64,
-        &format!("trace {}", team.name()),
-    );
-    caql::learn::eval::evaluate_watched(
         &cfg,
         &game,
         &team,
         &theta,
         &history,
         header.transitions,
-        device(cli)?,
-        &mut |d, _| pb.set_position(d),
+        "trace",
         &mut rec,
     )?;
-    pb.finish_and_clear();
     let mut text = String::new();
     for line in &rec.lines {
         text.push_str(&serde_json::to_string(line)?);

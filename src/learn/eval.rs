@@ -71,7 +71,7 @@ pub trait Watch {
 }
 
 /// Watches nothing.
-struct Blind;
+pub struct Blind;
 
 impl Watch for Blind {
     fn before(&mut self, _: usize, _: usize, _: &mut Envs, _: &[bool]) -> Result<()> {
@@ -146,9 +146,12 @@ pub fn evaluate_watched(
         let mut still = vec![0usize; b];
         let mut last = envs.states.clone();
         let mut steps_taken = vec![0usize; b];
+        let (mut ran, mut members) = (vec![false; b], Vec::new());
         for k in 0..ev.horizon {
             watch.before(first, k, &mut envs, &done)?;
-            let ran: Vec<bool> = done.iter().map(|d| !d).collect();
+            for (r, d) in ran.iter_mut().zip(&done) {
+                *r = !d;
+            }
             let s = envs.step(
                 cfg,
                 team,
@@ -166,9 +169,10 @@ pub fn evaluate_watched(
                 first_collisions += s.collisions;
             }
             steps += done.iter().filter(|d| !**d).count() as u64;
-            conflicts += (0..b)
-                .filter(|&i| !done[i] && envs.space.conflict(&envs.d_members(i)))
-                .count() as u64;
+            for i in (0..b).filter(|&i| !done[i]) {
+                envs.d_members_into(i, &mut members);
+                conflicts += envs.space.conflict(&members) as u64;
+            }
             for i in 0..b {
                 if !done[i] {
                     steps_taken[i] += 1;

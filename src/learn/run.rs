@@ -132,12 +132,18 @@ impl Envs {
     }
     /// Environment `e`'s D_t at its last decision, as joint actions.
     pub fn d_members(&self, e: usize) -> Vec<u32> {
+        let mut out = Vec::new();
+        self.d_members_into(e, &mut out);
+        out
+    }
+    /// `d_members` into a buffer the caller keeps.
+    pub fn d_members_into(&self, e: usize, out: &mut Vec<u32>) {
         let w = crate::backend::mask_words(self.game.joint_actions);
         let m = &self.mask[e * w..(e + 1) * w];
-        (0..self.game.joint_actions)
-            .filter(|&u| crate::backend::in_mask(m, u))
-            .map(|u| u as u32)
-            .collect()
+        out.clear();
+        out.extend(
+            (0..self.game.joint_actions as u32).filter(|&u| crate::backend::in_mask(m, u as usize)),
+        );
     }
     /// The nearest plays (joint action, time) ABAP sampled from at `e`'s last decision.
     pub fn plays(&self, e: usize) -> &[(u32, u64)] {

@@ -1,6 +1,6 @@
 use std::process::Command;
 
-fn caql(args: &[&str]) -> (i32, String, String) {
+pub(super) fn caql(args: &[&str]) -> (i32, String, String) {
     let o = Command::new(env!("CARGO_BIN_EXE_caql"))
         .args(args)
         .output()
@@ -70,7 +70,7 @@ fn scenarios_show_and_simulate() {
     assert_eq!(out.lines().count(), 7, "{out}");
 }
 
-fn scratch(name: &str) -> std::path::PathBuf {
+pub(super) fn scratch(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("caql-cli-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();

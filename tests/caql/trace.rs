@@ -154,24 +154,7 @@ fn a_trace_agrees_with_the_evaluation() {
     }
 }
 
-fn caql_bin(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_caql"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("caql-trace-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use super::cli::{caql as caql_bin, scratch};
 
 /// A short ISR* run and a trace of its first two trials.
 fn traced(dir: &Path) -> PathBuf {
