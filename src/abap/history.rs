@@ -5,16 +5,18 @@
 //! distances are L2 (default) or L1 between keys as sparse vectors. The history has a fixed
 //! capacity and evicts the oldest play first.
 //!
-//! The index is exact and rests on `d(q, p) = |q| + |p| - 2 s(q, p)`, where `|.|` is the sum of
-//! a key's terms against zero and `s` sums, over the joint states both keys hold, `q(x) p(x)`
-//! (L2) or `min(q(x), p(x))` (L1). An inverted list per joint state gives `s` for every play
-//! that shares a state with the query; every other play is at `|q| + |p|`, and those are
-//! visited in increasing `|p|` from an ordered set, so only the few smallest are touched. The
-//! m-th smallest of these values plus a margin far above rounding error bounds the answer;
-//! every play within it is then measured with the full distance, so the answer equals a full
-//! scan's bit for bit, ties going to the most recent play.
+//! The index is exact. An inverted list per joint state holds the plays whose key holds it.
+//! A query walks the lists of its states from its most probable one down; a play first met in
+//! the j-th list lacks the states before it, so the sum of their terms bounds its distance from
+//! below, and the walk stops once that sum exceeds the m-th nearest distance found. Plays that
+//! share no state with the query are at exactly `|q| + |p|` (`|.|`: a key's terms against zero)
+//! and are visited in increasing `|p|` from an ordered set. Every play that might enter the
+//! answer is measured with the full distance, and a play is skipped only when a bound exceeds the
+//! m-th distance by a margin far above rounding error, so the answer equals a full scan's bit
+//! for bit, ties going to the most recent play.
 
 use std::collections::{BTreeSet, HashMap};
+use std::hash::{BuildHasherDefault, Hasher};
 
 pub const KEY_LEN: usize = 16;
 
@@ -113,6 +115,16 @@ impl Metric {
         }
     }
 
+    /// The most that `shared` can sum to over states where one key has terms summing to `a`
+    /// and the other to `b` (Cauchy-Schwarz for L2).
+    #[inline]
+    fn overlap_bound(self, a: f64, b: f64) -> f64 {
+        match self {
+            Metric::L2 => (a * b).sqrt(),
+            Metric::L1 => a.min(b),
+        }
+    }
+
     /// Distance between two keys (for L2, the squared distance: the order is the same).
     pub fn distance(self, a: &BeliefKey, b: &BeliefKey) -> f64 {
         let (mut i, mut j, mut s) = (0, 0, 0.0);
@@ -131,6 +143,25 @@ impl Metric {
             }
         }
         s
+    }
+}
+
+/// Hashes a joint state for the posting lists: one multiply, since a query looks up 16 of them
+/// and the keys are small integers, not input an adversary picks.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct StateHash(u64);
+
+impl Hasher for StateHash {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u32(&mut self, x: u32) {
+        self.0 = (x as u64 ^ 0x5851_F42D_4C95_7F2D).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     }
 }
 
@@ -171,14 +202,26 @@ impl Ord for Near {
 /// `KEY_LEN` entries of size at most one), far below any distance that matters.
 const MARGIN: f64 = 1e-9;
 
+/// The m-th nearest distance found so far (infinite until m are found).
+fn bound(best: &[Near], m: usize) -> f64 {
+    if best.len() == m {
+        best[m - 1].dist
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// Per-thread work space of `nearest_in`, reused across queries.
 #[derive(Debug, Default, Clone)]
 pub struct Scratch {
-    shared: Vec<f64>,
     touched: Vec<bool>,
     list: Vec<u32>,
     cand: Vec<(f64, u32)>,
     values: Vec<f64>,
+    /// Per play met: its part of `s` so far, and its terms on the states walked.
+    acc: Vec<(f64, f64)>,
+    /// The query as a dense vector over joint states (zero elsewhere).
+    dense: Vec<f32>,
 }
 
 #[derive(Debug, Clone)]
@@ -193,11 +236,13 @@ pub struct History {
     /// Each play's `|p|`.
     norms: Vec<f64>,
     /// Joint state -> (slot, probability) of the plays whose key holds it.
-    postings: HashMap<u32, Vec<(u32, f32)>>,
+    postings: HashMap<u32, Vec<(u32, f32)>, BuildHasherDefault<StateHash>>,
     /// Per slot and key entry: where that entry sits in its state's posting list.
     pos: Vec<[u32; KEY_LEN]>,
     /// (|p| bits, !seq, slot): plays by norm, newest first among equal norms.
     by_norm: BTreeSet<(u64, u64, u32)>,
+    /// One more than the largest joint state any key has held.
+    states: usize,
 }
 
 impl History {
@@ -210,9 +255,10 @@ impl History {
             pushed: 0,
             next: 0,
             norms: Vec::new(),
-            postings: HashMap::new(),
+            postings: HashMap::default(),
             pos: Vec::new(),
             by_norm: BTreeSet::new(),
+            states: 0,
         }
     }
 
@@ -253,6 +299,7 @@ impl History {
         self.by_norm
             .insert((self.norms[s].to_bits(), !self.seqs[s], slot));
         for (j, (x, p)) in key.entries().enumerate() {
+            self.states = self.states.max(x as usize + 1);
             let list = self.postings.entry(x).or_default();
             self.pos[s][j] = list.len() as u32;
             list.push((slot, p));
@@ -303,18 +350,57 @@ impl History {
     }
 
     /// `nearest` with a caller's work space (one per thread).
+    ///
+    /// The query's states are taken from the most to the least probable. Walking a state's list
+    /// adds that state's part of `s` to each play met, and a play first met in the j-th list
+    /// lacks the j - 1 states before it, so every play not yet met is at least the sum of their
+    /// terms away. The walk stops once that sum exceeds the m-th smallest distance a play met can
+    /// have at most (`|q| + |p| - 2 s` so far), which for a concentrated belief is after a few
+    /// lists. Then a bound on what the lists not walked could still add (`Metric::overlap_bound`)
+    /// leaves the few plays that can enter the answer; only those are read and measured.
     pub fn nearest_in(&self, q: &BeliefKey, m: usize, w: &mut Scratch) -> Vec<Near> {
         let n = self.plays.len();
         if m == 0 || n == 0 {
             return Vec::new();
         }
-        if w.shared.len() < n {
-            w.shared.resize(n, 0.0);
+        if w.touched.len() < n {
             w.touched.resize(n, false);
+            w.acc.resize(n, (0.0, 0.0));
         }
-        let qn = self.norm(q);
         w.list.clear();
-        for (x, qx) in q.entries() {
+        w.cand.clear();
+        let len = q.len as usize;
+        let mut order = [0usize; KEY_LEN];
+        for (i, o) in order[..len].iter_mut().enumerate() {
+            *o = i;
+        }
+        order[..len].sort_unstable_by(|&a, &b| q.p[b].total_cmp(&q.p[a]).then(a.cmp(&b)));
+        let qn = self.norm(q);
+        let need = q
+            .entries()
+            .map(|(x, _)| x as usize + 1)
+            .fold(self.states, usize::max);
+        if w.dense.len() < need {
+            w.dense.resize(need, 0.0);
+        }
+        for (x, p) in q.entries() {
+            w.dense[x as usize] = p;
+        }
+        // `lacking`: the terms of the states walked, which every play not yet met lacks.
+        // `rest`: the terms of the states not walked. `upper`: the m-th smallest upper bound on
+        // the distance of a play met (it only falls as lists are walked).
+        let (mut lacking, mut rest, mut upper) = (0.0, qn, f64::INFINITY);
+        let mut walked_all = true;
+        let mut recheck = 0.0;
+        for &i in &order[..len] {
+            if lacking > upper + MARGIN {
+                walked_all = false;
+                break;
+            }
+            let (x, qx) = (q.idx[i], q.p[i]);
+            let own = self.metric.term(qx, 0.0);
+            rest = (rest - own).max(0.0);
+            lacking += own;
             let Some(list) = self.postings.get(&x) else {
                 continue;
             };
@@ -324,71 +410,133 @@ impl History {
                     w.touched[s] = true;
                     w.list.push(slot);
                 }
-                w.shared[s] += self.metric.shared(qx, px);
+                let a = &mut w.acc[s];
+                a.0 += self.metric.shared(qx, px);
+                a.1 += self.metric.term(px, 0.0);
+            }
+            // The bound costs a pass over the plays met, so it is sought again only once
+            // `lacking` has come halfway to it: a query whose nearest plays are far walks all
+            // its lists without paying for it at each.
+            if w.list.len() >= m && lacking >= recheck {
+                upper = upper.min(self.upper_bound(qn, m, w));
+                recheck = lacking + (upper - lacking) / 2.0;
             }
         }
         w.cand.clear();
+        // The plays met that the states not walked could still bring within `upper`.
+        let spread = !walked_all;
         for &slot in &w.list {
             let s = slot as usize;
-            w.cand.push((qn + self.norms[s] - 2.0 * w.shared[s], slot));
-        }
-        // When m plays that share a state with q are already nearer than any play that shares
-        // none could be (at least |q| + the smallest |p|), the others need no visit: in a
-        // crowded region of the belief space that skips a scan of nearly the whole history.
-        let nearest_apart = qn
-            + self
-                .by_norm
-                .first()
-                .map_or(0.0, |e| self.norms[e.2 as usize]);
-        if w.cand.len() >= m {
-            w.values.clear();
-            w.values.extend(w.cand.iter().map(|c| c.0));
-            let mth = *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1;
-            if mth + MARGIN < nearest_apart - MARGIN {
-                return self.finish_nearest(q, m, mth + MARGIN, w);
+            let (shared, held) = w.acc[s];
+            let known = qn + self.norms[s] - 2.0 * shared;
+            let near = if spread {
+                let others = (self.norms[s] - held).max(0.0);
+                if known - 2.0 * self.metric.overlap_bound(rest, others) > upper + MARGIN {
+                    continue;
+                }
+                qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)
+            } else {
+                known
+            };
+            if near <= upper + MARGIN {
+                w.cand.push((near, slot));
             }
         }
-        // Plays sharing no state with q, nearest first: the m first of them bound the answer.
-        let mut apart = self
-            .by_norm
-            .iter()
-            .filter(|e| !w.touched[e.2 as usize])
-            .map(|e| (qn + self.norms[e.2 as usize], e.2));
-        w.cand.extend(apart.by_ref().take(m));
-        w.values.clear();
-        w.values.extend(w.cand.iter().map(|c| c.0));
-        let bound = if w.values.len() >= m {
-            *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
-        } else {
-            f64::INFINITY
-        } + MARGIN;
-        w.cand.extend(apart.take_while(|c| c.0 <= bound));
-        self.finish_nearest(q, m, bound, w)
+        for (x, _) in q.entries() {
+            w.dense[x as usize] = 0.0;
+        }
+        // Plays that share no state with q are at exactly |q| + |p|: taken in increasing |p|,
+        // at least m of them while fewer than m plays were met.
+        if walked_all {
+            let mut apart = self
+                .by_norm
+                .iter()
+                .filter(|e| !w.touched[e.2 as usize])
+                .map(|e| (qn + self.norms[e.2 as usize], e.2));
+            let before = w.cand.len();
+            w.cand.extend(apart.by_ref().take(m));
+            if w.cand.len() > before {
+                w.values.clear();
+                w.values.extend(w.cand.iter().map(|c| c.0));
+                let mth = if w.values.len() >= m {
+                    *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
+                } else {
+                    f64::INFINITY
+                };
+                let limit = upper.min(mth) + MARGIN;
+                w.cand.extend(apart.take_while(|c| c.0 <= limit));
+            }
+        }
+        for &slot in &w.list {
+            w.touched[slot as usize] = false;
+            w.acc[slot as usize] = (0.0, 0.0);
+        }
+        // The nearest by these values bound the answer; everything within is measured in full.
+        let mut best = Vec::with_capacity(m + 1);
+        if w.cand.len() > m {
+            w.cand
+                .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
+        }
+        for i in 0..w.cand.len() {
+            let (near, slot) = w.cand[i];
+            if near <= bound(&best, m) + MARGIN {
+                self.offer(q, slot, m, &mut best);
+            }
+        }
+        best
     }
 
-    /// The candidates within `bound`, measured in full, nearest first; clears the work space.
-    fn finish_nearest(&self, q: &BeliefKey, m: usize, bound: f64, w: &mut Scratch) -> Vec<Near> {
-        let mut out: Vec<Near> = w
-            .cand
-            .iter()
-            .filter(|c| c.0 <= bound)
-            .map(|&(_, slot)| {
-                let s = slot as usize;
-                Near {
-                    dist: self.metric.distance(q, &self.plays[s].key),
-                    time: self.plays[s].time,
-                    seq: self.seqs[s],
-                    slot,
-                }
-            })
-            .collect();
-        for &slot in &w.list {
-            w.shared[slot as usize] = 0.0;
-            w.touched[slot as usize] = false;
+    /// What the states a play shares with the query (spread in `dense`) take off `|q| + |p|`,
+    /// halved: `d = |q| + |p| - 2 overlap`, up to rounding.
+    #[inline]
+    fn overlap(&self, dense: &[f32], s: usize) -> f64 {
+        let k = &self.plays[s].key;
+        let mut o = 0.0;
+        for i in 0..k.len as usize {
+            let qx = dense[k.idx[i] as usize];
+            o += match self.metric {
+                Metric::L2 => qx as f64 * k.p[i] as f64,
+                Metric::L1 => (qx as f64).min(k.p[i] as f64),
+            };
         }
-        out.sort_unstable();
-        out.truncate(m);
-        out
+        o
+    }
+
+    /// An upper bound on the m-th nearest distance: the m plays met with the smallest
+    /// `|q| + |p| - 2 s` so far, measured in full (the query is spread in `dense`); far tighter
+    /// than the partial sums while few lists are walked.
+    fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
+        w.cand.clear();
+        w.cand.extend(
+            w.list
+                .iter()
+                .map(|&s| (qn + self.norms[s as usize] - 2.0 * w.acc[s as usize].0, s)),
+        );
+        w.cand
+            .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
+        w.cand[..m]
+            .iter()
+            .map(|&(_, s)| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
+            .fold(0.0, f64::max)
+    }
+
+    /// Measures one play in full and keeps it if it is among the m nearest so far.
+    fn offer(&self, q: &BeliefKey, slot: u32, m: usize, best: &mut Vec<Near>) {
+        let s = slot as usize;
+        let near = Near {
+            dist: self.metric.distance(q, &self.plays[s].key),
+            time: self.plays[s].time,
+            seq: self.seqs[s],
+            slot,
+        };
+        if best.len() == m && near >= best[m - 1] {
+            return;
+        }
+        let at = best.partition_point(|b| *b < near);
+        if best.len() == m {
+            best.pop();
+        }
+        best.insert(at, near);
     }
 
     /// The same answer by scanning every play (the index's reference).

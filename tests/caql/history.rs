@@ -64,3 +64,64 @@ fn a_million_plays_stay_fast_and_exact() {
         assert_eq!(*a, h.nearest_scan(q, 12));
     }
 }
+
+/// A belief-like key: a mode near `centre` with most of the mass, and a tail around it.
+fn peaked_key(rng: &mut Stream, centre: u32, len: usize) -> BeliefKey {
+    let mut pairs: Vec<(u32, f32)> = vec![(centre, 0.3 + 0.6 * rng.uniform() as f32)];
+    while pairs.len() < len {
+        let x = centre + 1 + rng.below(40) as u32;
+        if !pairs.iter().any(|p| p.0 == x) {
+            pairs.push((x, 0.01 + 0.1 * rng.uniform() as f32));
+        }
+    }
+    BeliefKey::from_pairs(pairs)
+}
+
+#[test]
+fn index_answers_equal_a_full_scan_on_concentrated_beliefs() {
+    // Queries close to the plays (copies, perturbed copies, repeats) make the search stop after
+    // the first lists; far and unseen queries make it walk them all and visit the plays that
+    // share nothing.
+    for metric in [Metric::L2, Metric::L1] {
+        let mut rng = Stream::new(17, 0);
+        let mut h = History::new(3000, metric);
+        let mut kept: Vec<BeliefKey> = Vec::new();
+        for t in 0..6000u64 {
+            let key = if t % 5 == 0 && !kept.is_empty() {
+                kept[rng.below(kept.len())]
+            } else {
+                {
+                let (c, len) = (rng.below(200) as u32, 1 + rng.below(16));
+                peaked_key(&mut rng, c, len)
+            }
+            };
+            kept.push(key);
+            h.push(Play {
+                key,
+                action: rng.below(16) as u32,
+                time: t / 7,
+            });
+            if t % 53 == 0 || t > 5950 {
+                let mut near = kept[rng.below(kept.len())];
+                let i = rng.below(near.len as usize);
+                near.p[i] *= 0.9;
+                let (c, far) = (rng.below(200) as u32, 5000 + rng.below(50) as u32);
+                let queries = [
+                    kept[rng.below(kept.len())],
+                    near,
+                    peaked_key(&mut rng, c, 16),
+                    peaked_key(&mut rng, far, 8),
+                ];
+                for q in &queries {
+                    for m in [1, 12, 40] {
+                        assert_eq!(
+                            h.nearest(q, m),
+                            h.nearest_scan(q, m),
+                            "metric {metric:?} t {t} m {m}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
