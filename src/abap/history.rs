@@ -389,17 +389,24 @@ impl History {
         // `lacking`: the terms of the states walked, which every play not yet met lacks.
         // `rest`: the terms of the states not walked. `upper`: the m-th smallest upper bound on
         // the distance of a play met (it only falls as lists are walked).
-        let (mut lacking, mut rest, mut upper) = (0.0, qn, f64::INFINITY);
+        // `rest` is summed from the smallest terms up, never as |q| minus the walked terms: a
+        // tail of 1e-9 entries vanishes from |q| in rounding yet can move a distance by more
+        // than the margin.
+        let mut after = [0.0f64; KEY_LEN + 1];
+        for j in (0..len).rev() {
+            after[j] = after[j + 1] + self.metric.term(q.p[order[j]], 0.0);
+        }
+        let (mut lacking, mut rest, mut upper) = (0.0, after[0], f64::INFINITY);
         let mut walked_all = true;
         let mut recheck = 0.0;
-        for &i in &order[..len] {
+        for (j, &i) in order[..len].iter().enumerate() {
             if lacking > upper + MARGIN {
                 walked_all = false;
                 break;
             }
             let (x, qx) = (q.idx[i], q.p[i]);
             let own = self.metric.term(qx, 0.0);
-            rest = (rest - own).max(0.0);
+            rest = after[j + 1];
             lacking += own;
             let Some(list) = self.postings.get(&x) else {
                 continue;
@@ -430,7 +437,9 @@ impl History {
             let (shared, held) = w.acc[s];
             let known = qn + self.norms[s] - 2.0 * shared;
             let near = if spread {
-                let others = (self.norms[s] - held).max(0.0);
+                // The play's terms off the walked states, by subtraction: allow for its
+                // rounding, which the bound would otherwise take for certainty.
+                let others = (self.norms[s] - held).max(0.0) + 1e-14 * self.norms[s];
                 if known - 2.0 * self.metric.overlap_bound(rest, others) > upper + MARGIN {
                     continue;
                 }
@@ -477,11 +486,25 @@ impl History {
             w.cand
                 .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
         }
+        // Plays with one key are common early in learning (every environment at the start sees
+        // the same); they have one distance, so a small cache keyed by `near` measures it once.
+        let mut seen = [(u32::MAX, 0.0f64); 64];
         for i in 0..w.cand.len() {
             let (near, slot) = w.cand[i];
-            if near <= bound(&best, m) + MARGIN {
-                self.offer(q, slot, m, &mut best);
+            if near > bound(&best, m) + MARGIN {
+                continue;
             }
+            let key = &self.plays[slot as usize].key;
+            let at = (near.to_bits().wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 58) as usize;
+            let dist = match seen[at] {
+                (s, d) if s != u32::MAX && self.plays[s as usize].key == *key => d,
+                _ => {
+                    let d = self.metric.distance(q, key);
+                    seen[at] = (slot, d);
+                    d
+                }
+            };
+            self.offer(dist, slot, m, &mut best);
         }
         best
     }
@@ -520,11 +543,11 @@ impl History {
             .fold(0.0, f64::max)
     }
 
-    /// Measures one play in full and keeps it if it is among the m nearest so far.
-    fn offer(&self, q: &BeliefKey, slot: u32, m: usize, best: &mut Vec<Near>) {
+    /// Keeps a play at `dist` if it is among the m nearest so far.
+    fn offer(&self, dist: f64, slot: u32, m: usize, best: &mut Vec<Near>) {
         let s = slot as usize;
         let near = Near {
-            dist: self.metric.distance(q, &self.plays[s].key),
+            dist,
             time: self.plays[s].time,
             seq: self.seqs[s],
             slot,

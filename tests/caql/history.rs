@@ -125,3 +125,24 @@ fn index_answers_equal_a_full_scan_on_concentrated_beliefs() {
         }
     }
 }
+
+#[test]
+fn a_tiny_tail_of_the_query_is_not_lost_to_rounding() {
+    // q's tail (3e-9 on c) vanishes when |q| is formed (0.5 + 9e-18 rounds to 0.5), yet it
+    // brings P nearer by 3e-9, more than the search's margin: a bound on what the lists not
+    // walked can add must not be computed by subtracting from |q|.
+    let key = |pairs: &[(u32, f32)]| BeliefKey::from_pairs(pairs.iter().copied());
+    for metric in [Metric::L2, Metric::L1] {
+        let mut h = History::new(10, metric);
+        for (t, k) in [key(&[(1, 0.5), (2, 0.5)]), key(&[(1, 0.5), (3, 0.5)])]
+            .into_iter()
+            .enumerate()
+        {
+            h.push(Play { key: k, action: 0, time: t as u64 });
+        }
+        let q = key(&[(1, 0.5), (2, 0.5), (3, 3e-9)]);
+        for m in [1, 2, 3] {
+            assert_eq!(h.nearest(&q, m), h.nearest_scan(&q, m), "{metric:?} m {m}");
+        }
+    }
+}
