@@ -19,7 +19,6 @@ use std::sync::Arc;
 struct Batch {
     sum: Vec<f32>,
     weight: Vec<f32>,
-    touched: Vec<u32>,
 }
 
 pub struct CpuBackend {
@@ -356,60 +355,91 @@ impl Backend for CpuBackend {
         target: &[f32],
     ) {
         let na = self.game.joint_actions;
-        let mut theta = std::mem::take(&mut self.theta);
-        let mut visits = std::mem::take(&mut self.visits);
-        let mut batch = std::mem::take(&mut self.batch);
         let counted = matches!(step, StepSize::Visits { .. });
-        if counted && visits.is_empty() {
-            visits = vec![0.0; theta.len()];
+        if counted && self.visits.is_empty() {
+            self.visits = vec![0.0; self.theta.len()];
         }
-        if batch.sum.len() != theta.len() {
-            batch.sum = vec![0.0; theta.len()];
-            batch.weight = vec![0.0; theta.len()];
+        if self.batch.sum.len() != self.theta.len() {
+            self.batch.sum = vec![0.0; self.theta.len()];
+            self.batch.weight = vec![0.0; self.theta.len()];
         }
-        // The step size of entry k for this environment's update, its count first raised.
-        // Entries reached only through the initial belief share their count bit for bit, and
-        // the step is a function of the count, so the last `powf` is kept: the same bits.
-        let mut last = (f32::NAN.to_bits(), 1.0f32);
-        let mut alpha = |k: usize, p: f32| {
-            if counted {
-                visits[k] += p;
-                let n = visits[k].to_bits();
-                if n != last.0 {
-                    last = (n, step.alpha(visits[k]));
-                }
-                last.1
-            } else {
-                step.alpha(0.0)
-            }
-        };
+        // The joint states are cut into ranges, one task each. Entry k = x * na + a lies in one
+        // range, whose task takes the environments in order, so every entry sees the same
+        // additions in the same order as in one pass: the result does not depend on the cut or
+        // the number of threads. (A reset environment's initial belief spans nearly every
+        // joint state, which makes this the largest serial part of a step at large E.)
+        let states = self.game.joint_states;
+        let per = states.div_ceil(2 * rayon::current_num_threads()).max(1);
+        let mut parts = Vec::new();
+        let (mut theta, mut sum, mut weight) = (
+            &mut self.theta[..],
+            &mut self.batch.sum[..],
+            &mut self.batch.weight[..],
+        );
+        let mut visits = &mut self.visits[..];
+        let mut lo = 0;
+        while lo < states {
+            let hi = (lo + per).min(states);
+            let n = (hi - lo) * na;
+            let (t, t_rest) = std::mem::take(&mut theta).split_at_mut(n);
+            let (s, s_rest) = std::mem::take(&mut sum).split_at_mut(n);
+            let (w, w_rest) = std::mem::take(&mut weight).split_at_mut(n);
+            let (v, v_rest) = std::mem::take(&mut visits).split_at_mut(if counted { n } else { 0 });
+            (theta, sum, weight, visits) = (t_rest, s_rest, w_rest, v_rest);
+            parts.push((lo, hi, t, s, w, v));
+            lo = hi;
+        }
+        let (prev, init) = (&self.prev, &self.init);
         let soft = form == UpdateForm::SoftAggregation;
-        for (e, b) in self.prev.iter().enumerate() {
-            if coeff[e] == 0.0 {
-                continue;
-            }
-            let a = actions[e] as usize;
-            self.for_each_entry(b, |x, p| {
-                let k = x * na + a;
-                let w = alpha(k, p) * p;
-                let c = if soft { target[e] - theta[k] } else { coeff[e] };
-                if batch.weight[k] == 0.0 {
-                    batch.touched.push(k as u32);
+        parts
+            .into_par_iter()
+            .for_each(|(lo, hi, theta, sum, weight, visits)| {
+                let mut touched: Vec<u32> = Vec::new();
+                // The step size of entry k for this environment's update, its count first
+                // raised. Entries reached only through the initial belief share their count bit
+                // for bit, and the step is a function of the count, so the last `powf` is kept.
+                let mut last = (f32::NAN.to_bits(), 1.0f32);
+                for (e, b) in prev.iter().enumerate() {
+                    if coeff[e] == 0.0 {
+                        continue;
+                    }
+                    let a = actions[e] as usize;
+                    let (idx, p): (&[u32], Option<&[f32]>) = if b.initial {
+                        (&init.support, None)
+                    } else {
+                        (&b.idx, Some(&b.p))
+                    };
+                    let from = idx.partition_point(|&x| (x as usize) < lo);
+                    let to = idx.partition_point(|&x| (x as usize) < hi);
+                    for i in from..to {
+                        let (x, p) = (idx[i] as usize, p.map_or(init.p, |p| p[i]));
+                        let k = (x - lo) * na + a;
+                        let alpha = if counted {
+                            visits[k] += p;
+                            let n = visits[k].to_bits();
+                            if n != last.0 {
+                                last = (n, step.alpha(visits[k]));
+                            }
+                            last.1
+                        } else {
+                            step.alpha(0.0)
+                        };
+                        let w = alpha * p;
+                        let c = if soft { target[e] - theta[k] } else { coeff[e] };
+                        if weight[k] == 0.0 {
+                            touched.push(k as u32);
+                        }
+                        sum[k] += w * c;
+                        weight[k] += w;
+                    }
                 }
-                batch.sum[k] += w * c;
-                batch.weight[k] += w;
+                for &k in &touched {
+                    let k = k as usize;
+                    theta[k] += sum[k] / weight[k].max(1.0);
+                    sum[k] = 0.0;
+                    weight[k] = 0.0;
+                }
             });
-        }
-        for &k in &batch.touched {
-            let k = k as usize;
-            theta[k] += batch.sum[k] / batch.weight[k].max(1.0);
-            batch.sum[k] = 0.0;
-            batch.weight[k] = 0.0;
-        }
-        batch.touched.clear();
-        self.theta = theta;
-        self.visits = visits;
-        self.batch = batch;
     }
 
     fn visits(&mut self) -> Vec<f32> {

@@ -90,10 +90,8 @@ fn index_answers_equal_a_full_scan_on_concentrated_beliefs() {
             let key = if t % 5 == 0 && !kept.is_empty() {
                 kept[rng.below(kept.len())]
             } else {
-                {
                 let (c, len) = (rng.below(200) as u32, 1 + rng.below(16));
                 peaked_key(&mut rng, c, len)
-            }
             };
             kept.push(key);
             h.push(Play {
@@ -138,7 +136,11 @@ fn a_tiny_tail_of_the_query_is_not_lost_to_rounding() {
             .into_iter()
             .enumerate()
         {
-            h.push(Play { key: k, action: 0, time: t as u64 });
+            h.push(Play {
+                key: k,
+                action: 0,
+                time: t as u64,
+            });
         }
         let q = key(&[(1, 0.5), (2, 0.5), (3, 3e-9)]);
         for m in [1, 2, 3] {
