@@ -43,7 +43,7 @@ def main(folders):
     print("| Env. | CAQL | No-Coord | Central | QMDP | CAQL - No-Coord | "
           "ABAP - No-Coord's rule (CAQL's theta) | CAQL / QMDP | CAQL success (lowest) |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for i, _ in enumerate(ids):
+    for i in range(len(ids)):
         sc = [run["scenarios"][i] for run in runs]
 
         def stats(method):

@@ -368,7 +368,6 @@ impl History {
             w.acc.resize(n, (0.0, 0.0));
         }
         w.list.clear();
-        w.cand.clear();
         let len = q.len as usize;
         let mut order = [0usize; KEY_LEN];
         for (i, o) in order[..len].iter_mut().enumerate() {
@@ -387,11 +386,10 @@ impl History {
             w.dense[x as usize] = p;
         }
         // `lacking`: the terms of the states walked, which every play not yet met lacks.
-        // `rest`: the terms of the states not walked. `upper`: the m-th smallest upper bound on
-        // the distance of a play met (it only falls as lists are walked).
-        // `rest` is summed from the smallest terms up, never as |q| minus the walked terms: a
-        // tail of 1e-9 entries vanishes from |q| in rounding yet can move a distance by more
-        // than the margin.
+        // `rest`: the terms of the states not walked, summed from the smallest up (`after`),
+        // never as |q| minus the walked ones: a tail of 1e-9 entries vanishes from |q| in
+        // rounding yet can move a distance by more than the margin. `upper`: a bound on the
+        // m-th nearest distance, which only falls as lists are walked.
         let mut after = [0.0f64; KEY_LEN + 1];
         for j in (0..len).rev() {
             after[j] = after[j + 1] + self.metric.term(q.p[order[j]], 0.0);
@@ -431,12 +429,11 @@ impl History {
         }
         w.cand.clear();
         // The plays met that the states not walked could still bring within `upper`.
-        let spread = !walked_all;
         for &slot in &w.list {
             let s = slot as usize;
             let (shared, held) = w.acc[s];
             let known = qn + self.norms[s] - 2.0 * shared;
-            let near = if spread {
+            let near = if !walked_all {
                 // The play's terms off the walked states, by subtraction: allow for its
                 // rounding, which the bound would otherwise take for certainty.
                 let others = (self.norms[s] - held).max(0.0) + 1e-14 * self.norms[s];
@@ -516,11 +513,7 @@ impl History {
         let k = &self.plays[s].key;
         let mut o = 0.0;
         for i in 0..k.len as usize {
-            let qx = dense[k.idx[i] as usize];
-            o += match self.metric {
-                Metric::L2 => qx as f64 * k.p[i] as f64,
-                Metric::L1 => (qx as f64).min(k.p[i] as f64),
-            };
+            o += self.metric.shared(dense[k.idx[i] as usize], k.p[i]);
         }
         o
     }

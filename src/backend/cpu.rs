@@ -19,6 +19,9 @@ use std::sync::Arc;
 struct Batch {
     sum: Vec<f32>,
     weight: Vec<f32>,
+    /// Per range of joint states, the entries its task touched (kept to save an allocation
+    /// per step).
+    touched: Vec<Vec<u32>>,
 }
 
 pub struct CpuBackend {
@@ -377,6 +380,10 @@ impl Backend for CpuBackend {
             &mut self.batch.weight[..],
         );
         let mut visits = &mut self.visits[..];
+        self.batch
+            .touched
+            .resize_with(states.div_ceil(per), Vec::new);
+        let mut touched = self.batch.touched.iter_mut();
         let mut lo = 0;
         while lo < states {
             let hi = (lo + per).min(states);
@@ -386,15 +393,15 @@ impl Backend for CpuBackend {
             let (w, w_rest) = std::mem::take(&mut weight).split_at_mut(n);
             let (v, v_rest) = std::mem::take(&mut visits).split_at_mut(if counted { n } else { 0 });
             (theta, sum, weight, visits) = (t_rest, s_rest, w_rest, v_rest);
-            parts.push((lo, hi, t, s, w, v));
+            let list = touched.next().expect("one list per range");
+            parts.push((lo, hi, t, s, w, v, list));
             lo = hi;
         }
         let (prev, init) = (&self.prev, &self.init);
         let soft = form == UpdateForm::SoftAggregation;
         parts
             .into_par_iter()
-            .for_each(|(lo, hi, theta, sum, weight, visits)| {
-                let mut touched: Vec<u32> = Vec::new();
+            .for_each(|(lo, hi, theta, sum, weight, visits, touched)| {
                 // The step size of entry k for this environment's update, its count first
                 // raised. Entries reached only through the initial belief share their count bit
                 // for bit, and the step is a function of the count, so the last `powf` is kept.
@@ -433,12 +440,13 @@ impl Backend for CpuBackend {
                         weight[k] += w;
                     }
                 }
-                for &k in &touched {
+                for &k in touched.iter() {
                     let k = k as usize;
                     theta[k] += sum[k] / weight[k].max(1.0);
                     sum[k] = 0.0;
                     weight[k] = 0.0;
                 }
+                touched.clear();
             });
     }
 
