@@ -87,6 +87,24 @@ impl BeliefKey {
     }
 }
 
+/// A key's exact bits, so that equal keys meet in a map or a set (floats have no `Eq`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct KeyBits {
+    len: u8,
+    idx: [u32; KEY_LEN],
+    p: [u32; KEY_LEN],
+}
+
+impl KeyBits {
+    pub fn of(k: &BeliefKey) -> KeyBits {
+        KeyBits {
+            len: k.len,
+            idx: k.idx,
+            p: k.p.map(f32::to_bits),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Metric {
@@ -224,6 +242,51 @@ pub struct Scratch {
     dense: Vec<f32>,
 }
 
+/// (|p| bits, key, !time, !seq, slot): non-negative floats order as their bits, and plays of
+/// one key and norm in `Near`'s order.
+type NormKey = (u64, KeyBits, u64, u64, u32);
+
+/// The plays not met in the lists, by increasing norm, at most `m` of each key: equal keys are
+/// at one distance from the query, so beyond the m latest none can enter the answer. Early in
+/// learning hundreds of plays hold the initial belief's key; the walk jumps past them instead
+/// of offering each.
+struct Apart<'a> {
+    history: &'a History,
+    touched: &'a [bool],
+    m: usize,
+    /// Where the walk goes on after a jump.
+    from: Option<NormKey>,
+    key: Option<(u64, KeyBits)>,
+    taken: usize,
+}
+
+impl Iterator for Apart<'_> {
+    type Item = u32;
+    fn next(&mut self) -> Option<u32> {
+        use std::ops::Bound::{Excluded, Unbounded};
+        'jump: loop {
+            let lower = self.from.map_or(Unbounded, Excluded);
+            for e in self.history.by_norm.range((lower, Unbounded)) {
+                let key = Some((e.0, e.1));
+                if key == self.key && self.taken == self.m {
+                    self.from = Some((e.0, e.1, u64::MAX, u64::MAX, u32::MAX));
+                    continue 'jump;
+                }
+                self.from = Some(*e);
+                if self.touched[e.4 as usize] {
+                    continue;
+                }
+                if key != self.key {
+                    (self.key, self.taken) = (key, 0);
+                }
+                self.taken += 1;
+                return Some(e.4);
+            }
+            return None;
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct History {
     capacity: usize,
@@ -239,8 +302,8 @@ pub struct History {
     postings: HashMap<u32, Vec<(u32, f32)>, BuildHasherDefault<StateHash>>,
     /// Per slot and key entry: where that entry sits in its state's posting list.
     pos: Vec<[u32; KEY_LEN]>,
-    /// (|p| bits, !seq, slot): plays by norm, newest first among equal norms.
-    by_norm: BTreeSet<(u64, u64, u32)>,
+    /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
+    by_norm: BTreeSet<NormKey>,
     /// One more than the largest joint state any key has held.
     states: usize,
 }
@@ -279,13 +342,25 @@ impl History {
     }
 
     /// The plays from oldest to newest (for checkpoints).
-    pub fn in_order(&self) -> impl Iterator<Item = &Play> {
+    pub fn in_order(&self) -> impl DoubleEndedIterator<Item = &Play> {
         let (a, b) = self.plays.split_at(if self.plays.len() == self.capacity {
             self.next
         } else {
             0
         });
         b.iter().chain(a.iter())
+    }
+
+    fn norm_key(&self, slot: u32) -> NormKey {
+        let s = slot as usize;
+        let key = KeyBits::of(&self.plays[s].key);
+        (
+            self.norms[s].to_bits(),
+            key,
+            !self.plays[s].time,
+            !self.seqs[s],
+            slot,
+        )
     }
 
     fn norm(&self, k: &BeliefKey) -> f64 {
@@ -296,8 +371,7 @@ impl History {
         let s = slot as usize;
         let key = self.plays[s].key;
         self.norms[s] = self.norm(&key);
-        self.by_norm
-            .insert((self.norms[s].to_bits(), !self.seqs[s], slot));
+        self.by_norm.insert(self.norm_key(slot));
         for (j, (x, p)) in key.entries().enumerate() {
             self.states = self.states.max(x as usize + 1);
             let list = self.postings.entry(x).or_default();
@@ -309,8 +383,7 @@ impl History {
     fn unindex(&mut self, slot: u32) {
         let s = slot as usize;
         let key = self.plays[s].key;
-        self.by_norm
-            .remove(&(self.norms[s].to_bits(), !self.seqs[s], slot));
+        self.by_norm.remove(&self.norm_key(slot));
         for (j, (x, _)) in key.entries().enumerate() {
             let list = self.postings.get_mut(&x).expect("indexed state");
             let at = self.pos[s][j] as usize;
@@ -454,11 +527,15 @@ impl History {
         // Plays that share no state with q are at exactly |q| + |p|: taken in increasing |p|,
         // at least m of them while fewer than m plays were met.
         if walked_all {
-            let mut apart = self
-                .by_norm
-                .iter()
-                .filter(|e| !w.touched[e.2 as usize])
-                .map(|e| (qn + self.norms[e.2 as usize], e.2));
+            let mut apart = Apart {
+                history: self,
+                touched: &w.touched,
+                m,
+                from: None,
+                key: None,
+                taken: 0,
+            }
+            .map(|slot| (qn + self.norms[slot as usize], slot));
             let before = w.cand.len();
             w.cand.extend(apart.by_ref().take(m));
             if w.cand.len() > before {

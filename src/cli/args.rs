@@ -249,6 +249,10 @@ pub(crate) enum Cmd {
         /// Trials per evaluation of --quality.
         #[arg(long, default_value_t = 500)]
         quality_trials: usize,
+        /// Instead: the nearest-play search alone over this run's saved history, its newest
+        /// --envs plays as the queries.
+        #[arg(long)]
+        history: Option<PathBuf>,
     },
 }
 

@@ -30,6 +30,7 @@ pub struct BenchArgs {
     pub seconds: f64,
     pub out: Option<PathBuf>,
     pub quality: Option<super::quality::QualityArgs>,
+    pub history: Option<PathBuf>,
 }
 
 /// Bytes per second of a parallel copy of 256 MiB, best of five.
@@ -359,6 +360,16 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             }
         }
     }
+    if let Some(run) = &a.history {
+        let rows = super::search::search_rates(run, &a.envs, a.seconds)?;
+        if !cli.quiet && !cli.json {
+            for r in &rows {
+                println!("{}", super::search::describe(r));
+            }
+        }
+        let doc = json!({"machine": {"threads": rayon::current_num_threads()}, "search": rows});
+        return finish(cli, a, doc);
+    }
     if let Some(q) = &a.quality {
         if !(q.share > 0.0 && q.share <= 1.5) {
             return Err(Error::invalid("--quality", "must be a share in (0, 1.5]").into());
@@ -401,13 +412,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             "git_revision": super::git_revision(),
             "time_to_quality": rows,
         });
-        if let Some(path) = &a.out {
-            caql::checkpoint::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())?;
-        }
-        if cli.json {
-            println!("{}", serde_json::to_string_pretty(&doc)?);
-        }
-        return Ok(());
+        return finish(cli, a, doc);
     }
     let copy = copy_bandwidth();
     let pb = bar(
@@ -493,6 +498,11 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         "seconds_per_measurement": a.seconds,
         "rows": rows,
     });
+    finish(cli, a, doc)
+}
+
+/// Writes the summary to `--out` and, with `--json`, prints it.
+fn finish(cli: &Session, a: &BenchArgs, doc: Value) -> Result<()> {
     if let Some(path) = &a.out {
         caql::checkpoint::write_atomic(path, serde_json::to_string_pretty(&doc)?.as_bytes())?;
     }

@@ -11,6 +11,7 @@ mod quality;
 mod render;
 mod reproduce;
 mod scenarios;
+mod search;
 mod session;
 mod show;
 mod simulate;
@@ -275,6 +276,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             quality_every,
             quality_budget,
             quality_trials,
+            history,
         } => bench::bench(
             cli,
             &bench::BenchArgs {
@@ -288,6 +290,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                     budget: *quality_budget,
                     trials: *quality_trials,
                 }),
+                history: history.clone(),
             },
         ),
     }

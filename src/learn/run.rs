@@ -3,7 +3,7 @@
 
 use super::policy::{self, Shared, Why};
 use crate::abap::bap::JointSpace;
-use crate::abap::history::{BeliefKey, History, Play, Scratch};
+use crate::abap::history::{BeliefKey, History, KeyBits, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, Team};
 use crate::model::team::MAX_ROBOTS;
@@ -12,24 +12,6 @@ use crate::rng::Stream;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
-
-/// A belief key's exact bits, so that equal keys meet in a hash map.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-struct KeyBits {
-    len: u8,
-    idx: [u32; crate::abap::history::KEY_LEN],
-    p: [u32; crate::abap::history::KEY_LEN],
-}
-
-impl KeyBits {
-    fn of(k: &BeliefKey) -> KeyBits {
-        KeyBits {
-            len: k.len,
-            idx: k.idx,
-            p: k.p.map(f32::to_bits),
-        }
-    }
-}
 
 /// One step's totals over the environments.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

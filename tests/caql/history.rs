@@ -148,3 +148,44 @@ fn a_tiny_tail_of_the_query_is_not_lost_to_rounding() {
         }
     }
 }
+
+#[test]
+fn many_copies_of_a_key_apart_from_the_query_answer_as_a_scan() {
+    // Hundreds of plays of a few keys (as after resets), times out of arrival order, and
+    // queries that share no state with most of them: the search takes at most m of each key
+    // apart from the query, and must still pick the latest ones.
+    let mut rng = Stream::new(11, 0);
+    let copies = [
+        BeliefKey::from_pairs([(1, 0.25), (2, 0.25), (3, 0.25), (4, 0.25)]),
+        BeliefKey::from_pairs([(5, 0.25), (6, 0.25), (7, 0.25), (8, 0.25)]),
+        BeliefKey::from_pairs([(9, 0.5), (10, 0.5)]),
+    ];
+    for metric in [Metric::L2, Metric::L1] {
+        let mut h = History::new(900, metric);
+        for t in 0..3000u64 {
+            let key = if rng.below(5) == 0 {
+                random_key(&mut rng, 40)
+            } else {
+                copies[rng.below(copies.len())]
+            };
+            h.push(Play {
+                key,
+                action: 0,
+                time: rng.below(50) as u64,
+            });
+            if t % 61 == 0 || t > 2950 {
+                let q = BeliefKey::from_pairs([(30 + rng.below(10) as u32, 1.0)]);
+                let near = random_key(&mut rng, 40);
+                for m in [1, 12, 40] {
+                    for q in [&q, &near, &copies[0]] {
+                        assert_eq!(
+                            h.nearest(q, m),
+                            h.nearest_scan(q, m),
+                            "{metric:?} t {t} m {m}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,92 @@
+//! `caql bench --history RUN`: the nearest-play search alone, over a run's saved history, with
+//! the newest plays as the queries, asked of the history as it stood before they entered it
+//! (they are the last step's beliefs, so they ask what training asked). The figure to watch when changing the search: it leaves the filter,
+//! the rules and the machine's other work out.
+
+use super::eval::load_run;
+use anyhow::Result;
+use caql::abap::history::{History, KeyBits, Scratch};
+use caql::error::Error;
+use rayon::prelude::*;
+use serde_json::{Value, json};
+use std::collections::HashSet;
+use std::path::Path;
+use std::time::Instant;
+
+/// Searches over `run`'s history for the newest `e` plays' distinct keys, repeated for about
+/// `seconds`, on one thread and on all of them.
+pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Value>> {
+    let loaded = load_run(run, &[], None)?;
+    let (history, m) = (&loaded.history, loaded.cfg.abap.m);
+    if history.is_empty() {
+        return Err(Error::invalid(
+            run.display().to_string(),
+            "its history is empty (a run of a method without ABAP?)",
+        )
+        .into());
+    }
+    let plays: Vec<_> = history.in_order().copied().collect();
+    let mut rows = Vec::new();
+    for &e in envs {
+        // The history as it stood before its newest `e` plays were pushed: those were asked then.
+        let cut = plays.len().saturating_sub(e);
+        let mut before = History::new(history.capacity(), history.metric());
+        plays[..cut].iter().for_each(|p| before.push(*p));
+        let history = &before;
+        let mut seen = HashSet::new();
+        let queries: Vec<_> = plays[cut..]
+            .iter()
+            .map(|p| p.key)
+            .filter(|k| seen.insert(KeyBits::of(k)))
+            .collect();
+        let one = timed(seconds, || {
+            let mut w = Scratch::default();
+            queries
+                .iter()
+                .map(|q| history.nearest_in(q, m, &mut w).len())
+                .sum()
+        });
+        let all = timed(seconds, || {
+            queries
+                .par_iter()
+                .map_init(Scratch::default, |w, q| history.nearest_in(q, m, w).len())
+                .sum()
+        });
+        rows.push(json!({
+            "plays": history.len(),
+            "capacity": history.capacity(),
+            "m": m,
+            "newest": e,
+            "queries": queries.len(),
+            "queries_per_s_one_thread": queries.len() as f64 / one,
+            "queries_per_s_all_threads": queries.len() as f64 / all,
+            "threads": rayon::current_num_threads(),
+        }));
+    }
+    Ok(rows)
+}
+
+/// Seconds per call of `f`, over at least one call and about `seconds` in all.
+fn timed(seconds: f64, mut f: impl FnMut() -> usize) -> f64 {
+    let start = Instant::now();
+    let mut calls = 0u32;
+    while calls == 0 || start.elapsed().as_secs_f64() < seconds {
+        std::hint::black_box(f());
+        calls += 1;
+    }
+    start.elapsed().as_secs_f64() / calls as f64
+}
+
+/// One row as a line.
+pub fn describe(row: &Value) -> String {
+    format!(
+        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread, {:.0} on {}",
+        row["plays"],
+        row["m"],
+        row["newest"],
+        row["queries"],
+        row["queries_per_s_one_thread"].as_f64().unwrap_or(0.0),
+        row["queries_per_s_all_threads"].as_f64().unwrap_or(0.0),
+        row["threads"],
+    )
+}
