@@ -242,6 +242,20 @@ pub struct Scratch {
     dense: Vec<f32>,
 }
 
+/// Buckets of one state's posting list, by the probability the key gives the state.
+const BUCKETS: usize = 16;
+
+/// The bucket of a probability (a state's probabilities lie in [0, 1]).
+#[inline]
+fn bucket(p: f32) -> usize {
+    ((p * BUCKETS as f32) as usize).min(BUCKETS - 1)
+}
+
+/// One state's postings, (slot, probability), split by `bucket`: a query walks only the
+/// buckets whose probabilities could bring a play within the m-th distance at that state.
+#[derive(Debug, Clone, Default)]
+struct Postings([Vec<(u32, f32)>; BUCKETS]);
+
 /// (|p| bits, key, !time, !seq, slot): non-negative floats order as their bits, and plays of
 /// one key and norm in `Near`'s order.
 type NormKey = (u64, KeyBits, u64, u64, u32);
@@ -299,7 +313,7 @@ pub struct History {
     /// Each play's `|p|`.
     norms: Vec<f64>,
     /// Joint state -> (slot, probability) of the plays whose key holds it.
-    postings: HashMap<u32, Vec<(u32, f32)>, BuildHasherDefault<StateHash>>,
+    postings: HashMap<u32, Postings, BuildHasherDefault<StateHash>>,
     /// Per slot and key entry: where that entry sits in its state's posting list.
     pos: Vec<[u32; KEY_LEN]>,
     /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
@@ -374,7 +388,7 @@ impl History {
         self.by_norm.insert(self.norm_key(slot));
         for (j, (x, p)) in key.entries().enumerate() {
             self.states = self.states.max(x as usize + 1);
-            let list = self.postings.entry(x).or_default();
+            let list = &mut self.postings.entry(x).or_default().0[bucket(p)];
             self.pos[s][j] = list.len() as u32;
             list.push((slot, p));
         }
@@ -384,8 +398,8 @@ impl History {
         let s = slot as usize;
         let key = self.plays[s].key;
         self.by_norm.remove(&self.norm_key(slot));
-        for (j, (x, _)) in key.entries().enumerate() {
-            let list = self.postings.get_mut(&x).expect("indexed state");
+        for (j, (x, p)) in key.entries().enumerate() {
+            let list = &mut self.postings.get_mut(&x).expect("indexed state").0[bucket(p)];
             let at = self.pos[s][j] as usize;
             list.swap_remove(at);
             if let Some(&(moved, _)) = list.get(at) {
@@ -467,9 +481,13 @@ impl History {
         for j in (0..len).rev() {
             after[j] = after[j + 1] + self.metric.term(q.p[order[j]], 0.0);
         }
-        let (mut lacking, mut rest, mut upper) = (0.0, after[0], f64::INFINITY);
+        let (mut lacking, mut rest) = (0.0, after[0]);
+        let mut upper = match q.len {
+            0 => f64::INFINITY,
+            _ => self.seed_bound(q.idx[order[0]], q.p[order[0]], qn, m, w),
+        };
         let mut walked_all = true;
-        let mut recheck = 0.0;
+        let mut recheck = upper / 2.0;
         for (j, &i) in order[..len].iter().enumerate() {
             if lacking > upper + MARGIN {
                 walked_all = false;
@@ -479,18 +497,35 @@ impl History {
             let own = self.metric.term(qx, 0.0);
             rest = after[j + 1];
             lacking += own;
-            let Some(list) = self.postings.get(&x) else {
+            let Some(lists) = self.postings.get(&x) else {
                 continue;
             };
-            for &(slot, px) in list {
-                let s = slot as usize;
-                if !w.touched[s] {
-                    w.touched[s] = true;
-                    w.list.push(slot);
+            // A play whose probability at x is more than `reach` from the query's has a term
+            // there alone beyond the m-th distance (with the margin), so it is not in the
+            // answer: its bucket is left unwalked. Such a play may still be met at another
+            // state; whatever its bounds say there, its measured distance keeps it out.
+            let reach = match self.metric {
+                Metric::L2 => (upper + MARGIN).sqrt(),
+                Metric::L1 => upper + MARGIN,
+            };
+            let (lo, hi) = (qx as f64 - reach, qx as f64 + reach);
+            for (b, list) in lists.0.iter().enumerate() {
+                // Bucket b holds probabilities in [b, b + 1) / BUCKETS, widened for the
+                // rounding of `bucket`.
+                let (from, to) = (b as f64 / BUCKETS as f64, (b + 1) as f64 / BUCKETS as f64);
+                if to + 1e-6 < lo || from - 1e-6 > hi {
+                    continue;
                 }
-                let a = &mut w.acc[s];
-                a.0 += self.metric.shared(qx, px);
-                a.1 += self.metric.term(px, 0.0);
+                for &(slot, px) in list {
+                    let s = slot as usize;
+                    if !w.touched[s] {
+                        w.touched[s] = true;
+                        w.list.push(slot);
+                    }
+                    let a = &mut w.acc[s];
+                    a.0 += self.metric.shared(qx, px);
+                    a.1 += self.metric.term(px, 0.0);
+                }
             }
             // The bound costs a pass over the plays met, so it is sought again only once
             // `lacking` has come halfway to it: a query whose nearest plays are far walks all
@@ -593,6 +628,44 @@ impl History {
             o += self.metric.shared(dense[k.idx[i] as usize], k.p[i]);
         }
         o
+    }
+
+    /// A first bound on the m-th nearest distance, before any list is walked: the m-th
+    /// smallest measured distance of a few plays whose probability at the query's most probable
+    /// state `x` is nearest the query's `qx` (its own bucket first, then outward). Infinite if
+    /// fewer than m plays hold `x`. The query is spread in `dense`.
+    fn seed_bound(&self, x: u32, qx: f32, qn: f64, m: usize, w: &mut Scratch) -> f64 {
+        let Some(lists) = self.postings.get(&x) else {
+            return f64::INFINITY;
+        };
+        w.values.clear();
+        let home = bucket(qx) as isize;
+        for step in 0..2 * BUCKETS as isize {
+            let b = home
+                + if step % 2 == 0 {
+                    step / 2
+                } else {
+                    -(step + 1) / 2
+                };
+            if b < 0 || b >= BUCKETS as isize {
+                continue;
+            }
+            for &(slot, _) in &lists.0[b as usize] {
+                let s = slot as usize;
+                w.values
+                    .push(qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s));
+                if w.values.len() == 2 * m {
+                    break;
+                }
+            }
+            if w.values.len() == 2 * m {
+                break;
+            }
+        }
+        if w.values.len() < m {
+            return f64::INFINITY;
+        }
+        *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
     }
 
     /// An upper bound on the m-th nearest distance: the m plays met with the smallest
