@@ -12,7 +12,7 @@ use caql::backend::{Backend, UpdateForm, mask_words};
 use caql::config::{Config, Method, Team};
 use caql::error::Error;
 use caql::kernels::layout::{KEY_LEN, KeyEntry, Params, Tables};
-use caql::learn::run::Envs;
+use caql::learn::run::{Envs, Phases};
 use caql::model::team::TeamGame;
 use caql::rng::Stream;
 use rayon::prelude::*;
@@ -193,14 +193,15 @@ fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Val
 }
 
 /// The full training step of `method` (CAQL's ABAP over a history filled by a warm-up):
-/// env-steps per second of the whole step, and of its nearest-play search alone.
+/// env-steps per second of the whole step, the env-steps measured, and the seconds it spent
+/// in each phase.
 fn train_step(
     device: &Device,
     game: &Arc<TeamGame>,
     e: usize,
     seconds: f64,
     method: Method,
-) -> Result<(f64, f64)> {
+) -> Result<(f64, f64, Phases)> {
     let mut cfg = Config::default();
     cfg.learn.method = method;
     let team = Team::All(method);
@@ -226,7 +227,7 @@ fn train_step(
             break;
         }
     }
-    let abap_before = envs.abap_seconds;
+    let before = envs.phases;
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < seconds || steps < 1 {
@@ -234,9 +235,8 @@ fn train_step(
         steps += 1;
     }
     let n = (steps * e as u64) as f64;
-    let abap = envs.abap_seconds - abap_before;
-    let abap_rate = if abap > 0.0 { n / abap } else { 0.0 };
-    Ok((n / start.elapsed().as_secs_f64(), abap_rate))
+    let phases = envs.phases.since(&before);
+    Ok((n / start.elapsed().as_secs_f64(), n, phases))
 }
 
 /// Each kernel alone on the device: env-steps per second of one dispatch over E environments.
@@ -450,8 +450,16 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Cpu => nnz * 8.0 * 2.0 + nnz * (8.0 + na as f64 * 4.0),
                 };
                 let achieved = belief_q * bytes_per_env;
-                let (train, abap) = train_step(dev, &game, e, a.seconds, Method::Caql)?;
-                let (no_coord, _) = train_step(dev, &game, e, a.seconds, Method::NoCoord)?;
+                let (train, n, steps) = train_step(dev, &game, e, a.seconds, Method::Caql)?;
+                // Env-steps per second of each phase alone.
+                let share = |x: f64| if x > 0.0 { n / x } else { 0.0 };
+                let abap = share(steps.search);
+                let train_phases = json!({
+                    "observe": share(steps.observe), "search": abap, "choose": share(steps.choose),
+                    "dynamics": share(steps.dynamics), "filter": share(steps.filter),
+                    "learn": share(steps.learn), "history": share(steps.history),
+                });
+                let (no_coord, _, _) = train_step(dev, &game, e, a.seconds, Method::NoCoord)?;
                 let kernels = match dev {
                     Device::Gpu(g) => kernel_rates(g, &game, e),
                     Device::Cpu => Value::Null,
@@ -460,6 +468,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "backend": dev.describe(), "scenario": s, "envs": e,
                     "train_step_env_steps_per_s": train,
                     "abap_search_env_steps_per_s": abap,
+                    "train_phases_env_steps_per_s": train_phases,
                     "no_coord_train_step_env_steps_per_s": no_coord,
                     "belief_q_env_steps_per_s": belief_q,
                     "phases_env_steps_per_s": phase,

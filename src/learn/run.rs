@@ -13,6 +13,57 @@ use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::Arc;
 
+/// Seconds per phase of `Envs::step`, summed over steps: where a step's time goes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Phases {
+    /// The backend's Q-values, D_t and belief keys of the current beliefs.
+    pub observe: f64,
+    /// ABAP's nearest-play search.
+    pub search: f64,
+    /// The rules' joint actions (BAP, exploration).
+    pub choose: f64,
+    /// The true dynamics and the observations.
+    pub dynamics: f64,
+    /// The belief filter (and the next beliefs' Q-values when learning).
+    pub filter: f64,
+    /// The theta update.
+    pub learn: f64,
+    /// The plays entering the history, and resets.
+    pub history: f64,
+}
+
+impl Phases {
+    pub fn total(&self) -> f64 {
+        self.observe
+            + self.search
+            + self.choose
+            + self.dynamics
+            + self.filter
+            + self.learn
+            + self.history
+    }
+
+    /// `self - before`, phase by phase.
+    pub fn since(&self, before: &Phases) -> Phases {
+        Phases {
+            observe: self.observe - before.observe,
+            search: self.search - before.search,
+            choose: self.choose - before.choose,
+            dynamics: self.dynamics - before.dynamics,
+            filter: self.filter - before.filter,
+            learn: self.learn - before.learn,
+            history: self.history - before.history,
+        }
+    }
+}
+
+/// Adds the seconds since `clock` to `phase` and restarts the clock.
+fn lap(clock: &mut std::time::Instant, phase: &mut f64) {
+    let now = std::time::Instant::now();
+    *phase += (now - *clock).as_secs_f64();
+    *clock = now;
+}
+
 /// One step's totals over the environments.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepTotals {
@@ -44,7 +95,6 @@ pub struct Envs {
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
     answers: Vec<Vec<(u32, u64)>>,
-    in_d: Vec<bool>,
     skip: Vec<bool>,
     coeff: Vec<f32>,
     target: Vec<f32>,
@@ -55,8 +105,8 @@ pub struct Envs {
     pub last_goal: Vec<bool>,
     /// Steps since each environment's last reset (for `learn.episode_limit`).
     pub episode_steps: Vec<u64>,
-    /// Seconds spent in the nearest-play search so far (for `caql bench`).
-    pub abap_seconds: f64,
+    /// Seconds spent in each phase of `step` so far (for `caql bench`).
+    pub phases: Phases,
     /// Whether each environment's last step collided.
     pub collided: Vec<bool>,
     /// Why each robot of each environment took its last action (filled while `record`).
@@ -89,7 +139,6 @@ impl Envs {
             query_of: Vec::new(),
             queries: Vec::new(),
             answers: Vec::new(),
-            in_d: vec![false; game.joint_actions],
             skip: vec![false; e],
             coeff: vec![0.0; e],
             target: vec![0.0; e],
@@ -98,7 +147,7 @@ impl Envs {
             obs: vec![0; e * n],
             last_goal: vec![false; e],
             episode_steps: vec![0; e],
-            abap_seconds: 0.0,
+            phases: Phases::default(),
             collided: vec![false; e],
             why: Vec::new(),
             record: false,
@@ -205,6 +254,7 @@ impl Envs {
         let na = self.game.joint_actions;
         let e_count = self.len();
         let use_history = team.uses_history();
+        let mut clock = std::time::Instant::now();
         self.backend.observe(
             delta,
             &mut self.q,
@@ -217,93 +267,114 @@ impl Envs {
         // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
+        lap(&mut clock, &mut self.phases.observe);
         let words = crate::backend::mask_words(na);
         if use_history {
-            let clock = std::time::Instant::now();
             self.nearest_plays(history, cfg.abap.m, done);
-            self.abap_seconds += clock.elapsed().as_secs_f64();
         }
+        lap(&mut clock, &mut self.phases.search);
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
         let mut totals = StepTotals::default();
-        let in_d = &mut self.in_d;
-        for e in 0..e_count {
-            if done[e] {
-                continue;
-            }
-            let q = &self.q[e * na..(e + 1) * na];
-            let m = &self.mask[e * words..(e + 1) * words];
-            for (u, d) in in_d.iter_mut().enumerate() {
-                *d = crate::backend::in_mask(m, u);
-            }
-            let shared = Shared {
-                space: self.space,
-                q,
-                delta,
-                plays: &self.near[e],
-                m: cfg.abap.m,
-                k: cfg.abap.k,
-                uninformed: cfg.abap.uninformed,
-            };
-            let mut why = [Why::default(); MAX_ROBOTS];
-            let u = policy::joint_action(
-                team,
-                &shared,
-                in_d,
-                explore,
-                &mut self.agent_rng[e],
-                &mut why,
-            );
-            if self.record {
-                self.why.resize(e_count, why);
-                self.why[e] = why;
-            }
-            self.actions[e] = u;
-            totals.coordinated += in_d[u as usize] as u64;
+        if self.record {
+            self.why.resize(e_count, [Why::default(); MAX_ROBOTS]);
         }
+        // Every environment draws from its own streams, so the environments run in parallel
+        // with the same result on any number of threads.
+        let (space, q_all, mask, near) = (self.space, &self.q, &self.mask, &self.near);
+        let record = self.record;
+        totals.coordinated = self
+            .actions
+            .par_iter_mut()
+            .zip(self.agent_rng.par_iter_mut())
+            .enumerate()
+            .with_min_len(64)
+            .map_init(
+                || vec![false; na],
+                |in_d, (e, (action, rng))| {
+                    if done[e] {
+                        return (e, None);
+                    }
+                    let m = &mask[e * words..(e + 1) * words];
+                    for (u, d) in in_d.iter_mut().enumerate() {
+                        *d = crate::backend::in_mask(m, u);
+                    }
+                    let shared = Shared {
+                        space,
+                        q: &q_all[e * na..(e + 1) * na],
+                        delta,
+                        plays: &near[e],
+                        m: cfg.abap.m,
+                        k: cfg.abap.k,
+                        uninformed: cfg.abap.uninformed,
+                    };
+                    let mut why = [Why::default(); MAX_ROBOTS];
+                    let u = policy::joint_action(team, &shared, in_d, explore, rng, &mut why);
+                    *action = u;
+                    (e, Some((in_d[u as usize], why)))
+                },
+            )
+            .collect::<Vec<_>>()
+            .into_iter()
+            .filter_map(|(e, c)| {
+                let (coordinated, why) = c?;
+                if record {
+                    self.why[e] = why;
+                }
+                Some(coordinated as u64)
+            })
+            .sum();
+        lap(&mut clock, &mut self.phases.choose);
         // The true dynamics and the observations.
         let n = self.game.robots;
-        let skip = &mut self.skip;
-        for e in 0..e_count {
-            rewards[e] = 0.0;
-            self.last_goal[e] = false;
-            self.collided[e] = false;
-            if done[e] {
-                skip[e] = true;
-                continue;
-            }
-            let (x, r, collided, goal) = self.game.step(
-                self.states[e],
-                self.actions[e] as usize,
-                &mut self.env_rng[e],
+        let game = &self.game;
+        self.states
+            .par_iter_mut()
+            .zip(self.env_rng.par_iter_mut())
+            .zip(self.obs.par_chunks_mut(n))
+            .zip(rewards.par_iter_mut())
+            .zip(self.last_goal.par_iter_mut())
+            .zip(self.collided.par_iter_mut())
+            .zip(self.skip.par_iter_mut())
+            .zip(self.actions.par_iter())
+            .zip(done.par_iter())
+            .with_min_len(64)
+            .for_each(
+                |((((((((x, rng), obs), r), goal), collided), skip), &u), &done)| {
+                    (*r, *goal, *collided) = (0.0, false, false);
+                    if done {
+                        *skip = true;
+                        return;
+                    }
+                    let (next, reward, hit, reached) = game.step(*x, u as usize, rng);
+                    (*x, *r, *collided, *goal, *skip) = (next, reward, hit, reached, reached);
+                    if !reached {
+                        let t = game.decode(next);
+                        for (i, o) in obs.iter_mut().enumerate() {
+                            *o = game.observe_robot(t[i], rng) as u32;
+                        }
+                    }
+                },
             );
-            self.states[e] = x;
-            rewards[e] = r;
-            totals.reward += r;
-            totals.collisions += collided as u64;
-            self.collided[e] = collided;
-            totals.goals += goal as u64;
-            self.last_goal[e] = goal;
-            skip[e] = goal;
-            if !goal {
-                let t = self.game.decode(x);
-                for i in 0..n {
-                    self.obs[e * n + i] =
-                        self.game.observe_robot(t[i], &mut self.env_rng[e]) as u32;
-                }
-            }
+        // Summed in environment order, so the totals do not depend on the threads either.
+        for e in (0..e_count).filter(|&e| !done[e]) {
+            totals.reward += rewards[e];
+            totals.collisions += self.collided[e] as u64;
+            totals.goals += self.last_goal[e] as u64;
         }
+        lap(&mut clock, &mut self.phases.dynamics);
         totals.fallbacks = self
             .backend
             .filter(
                 &self.actions,
                 &self.obs,
-                skip,
+                &self.skip,
                 learn.then_some(&mut self.q_next[..]),
             )
             .fallbacks as u64;
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }
+        lap(&mut clock, &mut self.phases.filter);
         if learn {
             finite(&self.q_next, na, done, t, "Q-value of the next belief")?;
             let step = cfg.step_size(t);
@@ -335,6 +406,7 @@ impl Envs {
             };
             self.backend.learn(form, step, &self.actions, coeff, target);
         }
+        lap(&mut clock, &mut self.phases.learn);
         if use_history && (learn || cfg.eval.history == EvalHistory::Extend) {
             for e in (0..e_count).filter(|&e| !done[e]) {
                 history.push(Play {
@@ -361,6 +433,7 @@ impl Envs {
         if !ends.is_empty() {
             self.reset(&ends);
         }
+        lap(&mut clock, &mut self.phases.history);
         Ok(totals)
     }
 }
