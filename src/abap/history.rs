@@ -256,21 +256,32 @@ fn bucket(p: f32) -> usize {
 #[derive(Debug, Clone, Default)]
 struct Postings([Vec<(u32, f32)>; BUCKETS]);
 
-/// (|p| bits, key, !time, !seq, slot): non-negative floats order as their bits, and plays of
-/// one key and norm in `Near`'s order.
-type NormKey = (u64, KeyBits, u64, u64, u32);
+/// (|p| bits, key hash, !time, !seq, slot): non-negative floats order as their bits, and plays
+/// of one key and norm in `Near`'s order.
+type NormKey = (u64, u64, u64, u64, u32);
+
+impl KeyBits {
+    /// A 64-bit hash of the key, to group equal keys in `by_norm` with a small entry.
+    fn hash64(&self) -> u64 {
+        let words = self.idx.iter().chain(self.p.iter());
+        words.fold(self.len as u64 ^ 0x5851_F42D_4C95_7F2D, |h, &w| {
+            (h.rotate_left(5) ^ w as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        })
+    }
+}
 
 /// The plays not met in the lists, by increasing norm, at most `m` of each key: equal keys are
 /// at one distance from the query, so beyond the m latest none can enter the answer. Early in
 /// learning hundreds of plays hold the initial belief's key; the walk jumps past them instead
-/// of offering each.
+/// of offering each. Two different keys of one norm and hash would share a run, so once the
+/// history has held such a pair (`History::mixed`), it takes every play instead.
 struct Apart<'a> {
     history: &'a History,
     touched: &'a [bool],
     m: usize,
     /// Where the walk goes on after a jump.
     from: Option<NormKey>,
-    key: Option<(u64, KeyBits)>,
+    key: Option<(u64, u64)>,
     taken: usize,
 }
 
@@ -282,7 +293,7 @@ impl Iterator for Apart<'_> {
             let lower = self.from.map_or(Unbounded, Excluded);
             for e in self.history.by_norm.range((lower, Unbounded)) {
                 let key = Some((e.0, e.1));
-                if key == self.key && self.taken == self.m {
+                if key == self.key && self.taken == self.m && !self.history.mixed {
                     self.from = Some((e.0, e.1, u64::MAX, u64::MAX, u32::MAX));
                     continue 'jump;
                 }
@@ -318,6 +329,10 @@ pub struct History {
     pos: Vec<[u32; KEY_LEN]>,
     /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
     by_norm: BTreeSet<NormKey>,
+    /// Each play's key hash.
+    hashes: Vec<u64>,
+    /// Whether two different keys of one norm and hash have ever been held.
+    mixed: bool,
     /// One more than the largest joint state any key has held.
     states: usize,
 }
@@ -335,6 +350,8 @@ impl History {
             postings: HashMap::default(),
             pos: Vec::new(),
             by_norm: BTreeSet::new(),
+            hashes: Vec::new(),
+            mixed: false,
             states: 0,
         }
     }
@@ -367,14 +384,8 @@ impl History {
 
     fn norm_key(&self, slot: u32) -> NormKey {
         let s = slot as usize;
-        let key = KeyBits::of(&self.plays[s].key);
-        (
-            self.norms[s].to_bits(),
-            key,
-            !self.plays[s].time,
-            !self.seqs[s],
-            slot,
-        )
+        let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
+        (n, h, !self.plays[s].time, !self.seqs[s], slot)
     }
 
     fn norm(&self, k: &BeliefKey) -> f64 {
@@ -385,6 +396,15 @@ impl History {
         let s = slot as usize;
         let key = self.plays[s].key;
         self.norms[s] = self.norm(&key);
+        let bits = KeyBits::of(&key);
+        self.hashes[s] = bits.hash64();
+        let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
+        if let Some(e) = self.by_norm.range((n, h, 0, 0, 0)..).next()
+            && (e.0, e.1) == (n, h)
+            && KeyBits::of(&self.plays[e.4 as usize].key) != bits
+        {
+            self.mixed = true;
+        }
         self.by_norm.insert(self.norm_key(slot));
         for (j, (x, p)) in key.entries().enumerate() {
             self.states = self.states.max(x as usize + 1);
@@ -419,6 +439,7 @@ impl History {
             self.plays.push(play);
             self.seqs.push(self.pushed);
             self.norms.push(0.0);
+            self.hashes.push(0);
             self.pos.push([0; KEY_LEN]);
             self.index(self.plays.len() as u32 - 1);
         } else {
