@@ -246,6 +246,21 @@ pub struct AbapConfig {
     /// BAP's play when no sample can be completed into D (`any` or `own-part-of-d`).
     #[serde(default = "default_uninformed")]
     pub uninformed: Uninformed,
+    /// How environments that ask with one key in one step see each other's plays.
+    #[serde(default)]
+    pub same_key: SameKey,
+}
+
+/// Environments of one step whose beliefs share a key (every environment just reset shares the
+/// initial belief's): do they decide as if at once, each from the history alone, or in turn, in
+/// environment order, each seeing the plays of those before it, as one environment's
+/// decisions would enter the history one after another (docs/model.md, "Coordination").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SameKey {
+    #[default]
+    AtOnce,
+    InTurn,
 }
 
 fn default_alpha_by() -> AlphaBy {
@@ -347,6 +362,7 @@ impl Default for Config {
                 history: 20_000,
                 metric: Metric::L2,
                 uninformed: default_uninformed(),
+                same_key: SameKey::AtOnce,
             },
             eval: EvalConfig {
                 trials: 2000,

@@ -5,7 +5,7 @@ use super::policy::{self, Shared, Why};
 use crate::abap::bap::JointSpace;
 use crate::abap::history::{BeliefKey, History, KeyBits, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
-use crate::config::{Config, EvalHistory, Form, Team};
+use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
@@ -228,6 +228,93 @@ impl Envs {
         }
     }
 
+    /// The rules' joint actions with `abap.same_key = "in-turn"`: the environments that asked
+    /// with one key decide one after another in environment order, each seeing the plays of
+    /// those before it (distance 0, this step's time: nearer and newer than any in the
+    /// history) ahead of the history's answer, as if each play had entered the history at
+    /// once. Distinct keys still run in parallel. Returns how many joint actions were in D.
+    fn choose_in_turn(
+        &mut self,
+        cfg: &Config,
+        team: &Team,
+        delta: f64,
+        explore: Option<(f64, f64)>,
+        t: u64,
+        done: &[bool],
+    ) -> u64 {
+        let (na, m) = (self.game.joint_actions, cfg.abap.m);
+        let words = crate::backend::mask_words(na);
+        let mut runs: Vec<(u32, u32)> = (0..self.len())
+            .filter(|&e| !done[e])
+            .map(|e| (self.query_of[e], e as u32))
+            .collect();
+        runs.sort_unstable();
+        let mut rngs: Vec<Option<&mut Vec<Stream>>> = self.agent_rng.iter_mut().map(Some).collect();
+        let groups: Vec<(u32, Vec<(u32, &mut Vec<Stream>)>)> = runs
+            .chunk_by(|a, b| a.0 == b.0)
+            .map(|g| {
+                let envs = g.iter().map(|&(_, e)| {
+                    (
+                        e,
+                        rngs[e as usize].take().expect("one group per environment"),
+                    )
+                });
+                (g[0].0, envs.collect())
+            })
+            .collect();
+        let (space, q_all, mask, answers) = (self.space, &self.q, &self.mask, &self.answers);
+        let chosen: Vec<Vec<(u32, u32, bool, [Why; MAX_ROBOTS], Vec<(u32, u64)>)>> = groups
+            .into_par_iter()
+            .map_init(
+                || vec![false; na],
+                |in_d, (query, envs)| {
+                    let answer = &answers[query as usize];
+                    let mut before: Vec<u32> = Vec::new();
+                    let mut out = Vec::with_capacity(envs.len());
+                    for (e, rng) in envs {
+                        let e_us = e as usize;
+                        let plays: Vec<(u32, u64)> = before
+                            .iter()
+                            .rev()
+                            .map(|&u| (u, t))
+                            .chain(answer.iter().copied())
+                            .take(m)
+                            .collect();
+                        let mk = &mask[e_us * words..(e_us + 1) * words];
+                        for (u, d) in in_d.iter_mut().enumerate() {
+                            *d = crate::backend::in_mask(mk, u);
+                        }
+                        let shared = Shared {
+                            space,
+                            q: &q_all[e_us * na..(e_us + 1) * na],
+                            delta,
+                            plays: &plays,
+                            m,
+                            k: cfg.abap.k,
+                            uninformed: cfg.abap.uninformed,
+                        };
+                        let mut why = [Why::default(); MAX_ROBOTS];
+                        let u = policy::joint_action(team, &shared, in_d, explore, rng, &mut why);
+                        before.push(u);
+                        out.push((e, u, in_d[u as usize], why, plays));
+                    }
+                    out
+                },
+            )
+            .collect();
+        let mut coordinated = 0;
+        for (e, u, inside, why, plays) in chosen.into_iter().flatten() {
+            let e = e as usize;
+            self.actions[e] = u;
+            coordinated += inside as u64;
+            if self.record {
+                self.why[e] = why;
+            }
+            self.near[e] = plays;
+        }
+        coordinated
+    }
+
     /// Puts environments back at the start configuration and the initial belief.
     pub fn reset(&mut self, envs: &[usize]) {
         for &e in envs {
@@ -278,52 +365,57 @@ impl Envs {
         if self.record {
             self.why.resize(e_count, [Why::default(); MAX_ROBOTS]);
         }
-        // Every environment draws from its own streams, so the environments run in parallel
-        // with the same result on any number of threads.
-        let (space, q_all, mask, near) = (self.space, &self.q, &self.mask, &self.near);
-        let record = self.record;
-        totals.coordinated = self
-            .actions
-            .par_iter_mut()
-            .zip(self.agent_rng.par_iter_mut())
-            .enumerate()
-            .with_min_len(64)
-            .map_init(
-                || vec![false; na],
-                |in_d, (e, (action, rng))| {
-                    if done[e] {
-                        return (e, None);
+        if use_history && cfg.abap.same_key == SameKey::InTurn {
+            totals.coordinated = self.choose_in_turn(cfg, team, delta, explore, t, done);
+            lap(&mut clock, &mut self.phases.choose);
+        } else {
+            // Every environment draws from its own streams, so the environments run in parallel
+            // with the same result on any number of threads.
+            let (space, q_all, mask, near) = (self.space, &self.q, &self.mask, &self.near);
+            let record = self.record;
+            totals.coordinated = self
+                .actions
+                .par_iter_mut()
+                .zip(self.agent_rng.par_iter_mut())
+                .enumerate()
+                .with_min_len(64)
+                .map_init(
+                    || vec![false; na],
+                    |in_d, (e, (action, rng))| {
+                        if done[e] {
+                            return (e, None);
+                        }
+                        let m = &mask[e * words..(e + 1) * words];
+                        for (u, d) in in_d.iter_mut().enumerate() {
+                            *d = crate::backend::in_mask(m, u);
+                        }
+                        let shared = Shared {
+                            space,
+                            q: &q_all[e * na..(e + 1) * na],
+                            delta,
+                            plays: &near[e],
+                            m: cfg.abap.m,
+                            k: cfg.abap.k,
+                            uninformed: cfg.abap.uninformed,
+                        };
+                        let mut why = [Why::default(); MAX_ROBOTS];
+                        let u = policy::joint_action(team, &shared, in_d, explore, rng, &mut why);
+                        *action = u;
+                        (e, Some((in_d[u as usize], why)))
+                    },
+                )
+                .collect::<Vec<_>>()
+                .into_iter()
+                .filter_map(|(e, c)| {
+                    let (coordinated, why) = c?;
+                    if record {
+                        self.why[e] = why;
                     }
-                    let m = &mask[e * words..(e + 1) * words];
-                    for (u, d) in in_d.iter_mut().enumerate() {
-                        *d = crate::backend::in_mask(m, u);
-                    }
-                    let shared = Shared {
-                        space,
-                        q: &q_all[e * na..(e + 1) * na],
-                        delta,
-                        plays: &near[e],
-                        m: cfg.abap.m,
-                        k: cfg.abap.k,
-                        uninformed: cfg.abap.uninformed,
-                    };
-                    let mut why = [Why::default(); MAX_ROBOTS];
-                    let u = policy::joint_action(team, &shared, in_d, explore, rng, &mut why);
-                    *action = u;
-                    (e, Some((in_d[u as usize], why)))
-                },
-            )
-            .collect::<Vec<_>>()
-            .into_iter()
-            .filter_map(|(e, c)| {
-                let (coordinated, why) = c?;
-                if record {
-                    self.why[e] = why;
-                }
-                Some(coordinated as u64)
-            })
-            .sum();
-        lap(&mut clock, &mut self.phases.choose);
+                    Some(coordinated as u64)
+                })
+                .sum();
+            lap(&mut clock, &mut self.phases.choose);
+        }
         // The true dynamics and the observations.
         let n = self.game.robots;
         let game = &self.game;

@@ -371,3 +371,52 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         small.1
     );
 }
+
+#[test]
+fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
+    // At the first step every environment holds the initial belief, so with `in-turn` the
+    // j-th sees the joint actions of environments j-1, j-2, ... ahead of the history's answer.
+    let g = game(2, CAMERA);
+    let mut c = cfg(Method::Caql);
+    c.abap.same_key = caql::config::SameKey::InTurn;
+    c.learn.envs = 40;
+    let team = caql::config::Team::All(Method::Caql);
+    let run = |c: &Config| {
+        let backend = Device::Cpu.backend(&g, c.learn.envs).unwrap();
+        let mut envs = caql::learn::run::Envs::new(g.clone(), backend, 1, 0);
+        let mut history = caql::abap::history::History::new(500, c.abap.metric);
+        let done = vec![false; c.learn.envs];
+        let mut rewards = vec![0.0; c.learn.envs];
+        let mut steps = Vec::new();
+        for t in 0..3u64 {
+            envs.step(c, &team, &mut history, t, true, 0.5, &done, &mut rewards)
+                .unwrap();
+            let plays: Vec<_> = (0..c.learn.envs).map(|e| envs.plays(e).to_vec()).collect();
+            steps.push((envs.actions.clone(), plays));
+        }
+        steps
+    };
+    let steps = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+        .install(|| run(&c));
+    let (actions, plays) = &steps[0];
+    let m = c.abap.m;
+    for e in 0..c.learn.envs {
+        let expect: Vec<(u32, u64)> = (0..e).rev().take(m).map(|i| (actions[i], 0)).collect();
+        assert_eq!(plays[e], expect, "environment {e}");
+    }
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| run(&c));
+    assert_eq!(one, steps, "1 thread vs 2");
+    c.abap.same_key = caql::config::SameKey::AtOnce;
+    let at_once = run(&c);
+    assert!(
+        at_once[0].1.iter().all(|p| p.is_empty()),
+        "at once: the empty history only"
+    );
+}
