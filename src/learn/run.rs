@@ -57,6 +57,12 @@ impl Phases {
     }
 }
 
+/// One key's environments for `choose_in_turn`: the query, then each environment and its
+/// agents' streams.
+type Group<'a> = (u32, Vec<(u32, &'a mut Vec<Stream>)>);
+/// One decision of `choose_in_turn`: environment, joint action, whether in D, why, the plays.
+type Turn = (u32, u32, bool, [Why; MAX_ROBOTS], Vec<(u32, u64)>);
+
 /// Adds the seconds since `clock` to `phase` and restarts the clock.
 fn lap(clock: &mut std::time::Instant, phase: &mut f64) {
     let now = std::time::Instant::now();
@@ -250,7 +256,7 @@ impl Envs {
             .collect();
         runs.sort_unstable();
         let mut rngs: Vec<Option<&mut Vec<Stream>>> = self.agent_rng.iter_mut().map(Some).collect();
-        let groups: Vec<(u32, Vec<(u32, &mut Vec<Stream>)>)> = runs
+        let groups: Vec<Group> = runs
             .chunk_by(|a, b| a.0 == b.0)
             .map(|g| {
                 let envs = g.iter().map(|&(_, e)| {
@@ -263,7 +269,7 @@ impl Envs {
             })
             .collect();
         let (space, q_all, mask, answers) = (self.space, &self.q, &self.mask, &self.answers);
-        let chosen: Vec<Vec<(u32, u32, bool, [Why; MAX_ROBOTS], Vec<(u32, u64)>)>> = groups
+        let chosen: Vec<Vec<Turn>> = groups
             .into_par_iter()
             .map_init(
                 || vec![false; na],
