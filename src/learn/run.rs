@@ -24,11 +24,12 @@ pub struct Phases {
     pub choose: f64,
     /// The true dynamics and the observations.
     pub dynamics: f64,
-    /// The belief filter (and the next beliefs' Q-values when learning).
+    /// The belief filter (and the next beliefs' Q-values when learning), with the plays
+    /// entering the history beside it.
     pub filter: f64,
     /// The theta update.
     pub learn: f64,
-    /// The plays entering the history, and resets.
+    /// The episodes' ends and resets.
     pub history: f64,
 }
 
@@ -460,15 +461,32 @@ impl Envs {
             totals.goals += self.last_goal[e] as u64;
         }
         lap(&mut clock, &mut self.phases.dynamics);
-        totals.fallbacks = self
-            .backend
-            .filter(
-                &self.actions,
-                &self.obs,
-                &self.skip,
-                learn.then_some(&mut self.q_next[..]),
-            )
-            .fallbacks as u64;
+        // The plays enter the history beside the filter: the insertions are serial, and the
+        // two share nothing, so neither result depends on the other.
+        let record_plays = use_history && (learn || cfg.eval.history == EvalHistory::Extend);
+        let (keys, actions) = (&self.keys, &self.actions);
+        let (report, ()) = rayon::join(
+            || {
+                self.backend.filter(
+                    actions,
+                    &self.obs,
+                    &self.skip,
+                    learn.then_some(&mut self.q_next[..]),
+                )
+            },
+            || {
+                if record_plays {
+                    for e in (0..e_count).filter(|&e| !done[e]) {
+                        history.push(Play {
+                            key: keys[e],
+                            action: actions[e],
+                            time: t,
+                        });
+                    }
+                }
+            },
+        );
+        totals.fallbacks = report.fallbacks as u64;
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }
@@ -505,15 +523,6 @@ impl Envs {
             self.backend.learn(form, step, &self.actions, coeff, target);
         }
         lap(&mut clock, &mut self.phases.learn);
-        if use_history && (learn || cfg.eval.history == EvalHistory::Extend) {
-            for e in (0..e_count).filter(|&e| !done[e]) {
-                history.push(Play {
-                    key: self.keys[e],
-                    action: self.actions[e],
-                    time: t,
-                });
-            }
-        }
         // A goal ends the episode; in learning, so does `learn.episode_limit` steps without one
         // (a time limit, not a terminal state: that step's target bootstrapped as usual).
         let limit = if learn { cfg.learn.episode_limit } else { 0 };
