@@ -64,6 +64,108 @@ type Group<'a> = (u32, Vec<(u32, &'a mut Vec<Stream>)>);
 /// One decision of `choose_in_turn`: environment, joint action, whether in D, why, the plays.
 type Turn = (u32, u32, bool, [Why; MAX_ROBOTS], Vec<(u32, u64)>);
 
+/// What every environment's decision in one step reads: its Q-row, its D_t, the rules.
+struct Decider<'a> {
+    cfg: &'a Config,
+    team: &'a Team,
+    space: JointSpace,
+    q: &'a [f32],
+    mask: &'a [u32],
+    delta: f64,
+    explore: Option<(f64, f64)>,
+}
+
+impl Decider<'_> {
+    /// Environment `e`'s joint action from `plays`, whether it is in D_t, and why each robot
+    /// chose its part; `in_d` is the caller's work space.
+    fn decide(
+        &self,
+        e: usize,
+        plays: &[(u32, u64)],
+        in_d: &mut [bool],
+        rng: &mut [Stream],
+    ) -> (u32, bool, [Why; MAX_ROBOTS]) {
+        let na = in_d.len();
+        let words = crate::backend::mask_words(na);
+        let m = &self.mask[e * words..(e + 1) * words];
+        for (u, d) in in_d.iter_mut().enumerate() {
+            *d = crate::backend::in_mask(m, u);
+        }
+        let shared = Shared {
+            space: self.space,
+            q: &self.q[e * na..(e + 1) * na],
+            delta: self.delta,
+            plays,
+            m: self.cfg.abap.m,
+            k: self.cfg.abap.k,
+            uninformed: self.cfg.abap.uninformed,
+        };
+        let mut why = [Why::default(); MAX_ROBOTS];
+        let u = policy::joint_action(self.team, &shared, in_d, self.explore, rng, &mut why);
+        (u, in_d[u as usize], why)
+    }
+}
+
+/// The rules' joint actions with `abap.same_key = "in-turn"`: the environments that asked
+/// with one key decide one after another in environment order, each seeing the plays of
+/// those before it (distance 0, this step's time: nearer and newer than any in the
+/// history) ahead of the history's answer, as if each play had entered the history at
+/// once. Distinct keys still run in parallel.
+fn choose_in_turn(
+    decider: &Decider,
+    agent_rng: &mut [Vec<Stream>],
+    query_of: &[u32],
+    answers: &[Vec<(u32, u64)>],
+    t: u64,
+    done: &[bool],
+) -> Vec<Turn> {
+    let m = decider.cfg.abap.m;
+    let na = decider.space.size();
+    let mut runs: Vec<(u32, u32)> = (0..done.len())
+        .filter(|&e| !done[e])
+        .map(|e| (query_of[e], e as u32))
+        .collect();
+    runs.sort_unstable();
+    let mut rngs: Vec<Option<&mut Vec<Stream>>> = agent_rng.iter_mut().map(Some).collect();
+    let groups: Vec<Group> = runs
+        .chunk_by(|a, b| a.0 == b.0)
+        .map(|g| {
+            let envs = g.iter().map(|&(_, e)| {
+                (
+                    e,
+                    rngs[e as usize].take().expect("one group per environment"),
+                )
+            });
+            (g[0].0, envs.collect())
+        })
+        .collect();
+    let chosen: Vec<Vec<Turn>> = groups
+        .into_par_iter()
+        .map_init(
+            || vec![false; na],
+            |in_d, (query, envs)| {
+                let answer = &answers[query as usize];
+                let mut before: Vec<u32> = Vec::new();
+                let mut out = Vec::with_capacity(envs.len());
+                for (e, rng) in envs {
+                    let plays: Vec<(u32, u64)> = before
+                        .iter()
+                        .rev()
+                        .map(|&u| (u, t))
+                        .chain(answer.iter().copied())
+                        .take(m)
+                        .collect();
+                    let (u, inside, why) = decider.decide(e as usize, &plays, in_d, rng);
+                    before.push(u);
+                    out.push((e, u, inside, why, plays));
+                }
+                out
+            },
+        )
+        .collect();
+    chosen.into_iter().flatten().collect()
+}
+
 /// Adds the seconds since `clock` to `phase` and restarts the clock.
 fn lap(clock: &mut std::time::Instant, phase: &mut f64) {
     let now = std::time::Instant::now();
@@ -235,93 +337,6 @@ impl Envs {
         }
     }
 
-    /// The rules' joint actions with `abap.same_key = "in-turn"`: the environments that asked
-    /// with one key decide one after another in environment order, each seeing the plays of
-    /// those before it (distance 0, this step's time: nearer and newer than any in the
-    /// history) ahead of the history's answer, as if each play had entered the history at
-    /// once. Distinct keys still run in parallel. Returns how many joint actions were in D.
-    fn choose_in_turn(
-        &mut self,
-        cfg: &Config,
-        team: &Team,
-        delta: f64,
-        explore: Option<(f64, f64)>,
-        t: u64,
-        done: &[bool],
-    ) -> u64 {
-        let (na, m) = (self.game.joint_actions, cfg.abap.m);
-        let words = crate::backend::mask_words(na);
-        let mut runs: Vec<(u32, u32)> = (0..self.len())
-            .filter(|&e| !done[e])
-            .map(|e| (self.query_of[e], e as u32))
-            .collect();
-        runs.sort_unstable();
-        let mut rngs: Vec<Option<&mut Vec<Stream>>> = self.agent_rng.iter_mut().map(Some).collect();
-        let groups: Vec<Group> = runs
-            .chunk_by(|a, b| a.0 == b.0)
-            .map(|g| {
-                let envs = g.iter().map(|&(_, e)| {
-                    (
-                        e,
-                        rngs[e as usize].take().expect("one group per environment"),
-                    )
-                });
-                (g[0].0, envs.collect())
-            })
-            .collect();
-        let (space, q_all, mask, answers) = (self.space, &self.q, &self.mask, &self.answers);
-        let chosen: Vec<Vec<Turn>> = groups
-            .into_par_iter()
-            .map_init(
-                || vec![false; na],
-                |in_d, (query, envs)| {
-                    let answer = &answers[query as usize];
-                    let mut before: Vec<u32> = Vec::new();
-                    let mut out = Vec::with_capacity(envs.len());
-                    for (e, rng) in envs {
-                        let e_us = e as usize;
-                        let plays: Vec<(u32, u64)> = before
-                            .iter()
-                            .rev()
-                            .map(|&u| (u, t))
-                            .chain(answer.iter().copied())
-                            .take(m)
-                            .collect();
-                        let mk = &mask[e_us * words..(e_us + 1) * words];
-                        for (u, d) in in_d.iter_mut().enumerate() {
-                            *d = crate::backend::in_mask(mk, u);
-                        }
-                        let shared = Shared {
-                            space,
-                            q: &q_all[e_us * na..(e_us + 1) * na],
-                            delta,
-                            plays: &plays,
-                            m,
-                            k: cfg.abap.k,
-                            uninformed: cfg.abap.uninformed,
-                        };
-                        let mut why = [Why::default(); MAX_ROBOTS];
-                        let u = policy::joint_action(team, &shared, in_d, explore, rng, &mut why);
-                        before.push(u);
-                        out.push((e, u, in_d[u as usize], why, plays));
-                    }
-                    out
-                },
-            )
-            .collect();
-        let mut coordinated = 0;
-        for (e, u, inside, why, plays) in chosen.into_iter().flatten() {
-            let e = e as usize;
-            self.actions[e] = u;
-            coordinated += inside as u64;
-            if self.record {
-                self.why[e] = why;
-            }
-            self.near[e] = plays;
-        }
-        coordinated
-    }
-
     /// Puts environments back at the start configuration and the initial belief.
     pub fn reset(&mut self, envs: &[usize]) {
         for &e in envs {
@@ -362,7 +377,6 @@ impl Envs {
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
         lap(&mut clock, &mut self.phases.observe);
-        let words = crate::backend::mask_words(na);
         if use_history {
             self.nearest_plays(history, cfg.abap.m, done);
         }
@@ -372,13 +386,37 @@ impl Envs {
         if self.record {
             self.why.resize(e_count, [Why::default(); MAX_ROBOTS]);
         }
+        let decider = Decider {
+            cfg,
+            team,
+            space: self.space,
+            q: &self.q,
+            mask: &self.mask,
+            delta,
+            explore,
+        };
         if use_history && cfg.abap.same_key == SameKey::InTurn {
-            totals.coordinated = self.choose_in_turn(cfg, team, delta, explore, t, done);
-            lap(&mut clock, &mut self.phases.choose);
+            let turns = choose_in_turn(
+                &decider,
+                &mut self.agent_rng,
+                &self.query_of,
+                &self.answers,
+                t,
+                done,
+            );
+            for (e, u, inside, why, plays) in turns {
+                let e = e as usize;
+                self.actions[e] = u;
+                totals.coordinated += inside as u64;
+                if self.record {
+                    self.why[e] = why;
+                }
+                self.near[e] = plays;
+            }
         } else {
             // Every environment draws from its own streams, so the environments run in parallel
             // with the same result on any number of threads.
-            let (space, q_all, mask, near) = (self.space, &self.q, &self.mask, &self.near);
+            let near = &self.near;
             let record = self.record;
             totals.coordinated = self
                 .actions
@@ -392,23 +430,9 @@ impl Envs {
                         if done[e] {
                             return (e, None);
                         }
-                        let m = &mask[e * words..(e + 1) * words];
-                        for (u, d) in in_d.iter_mut().enumerate() {
-                            *d = crate::backend::in_mask(m, u);
-                        }
-                        let shared = Shared {
-                            space,
-                            q: &q_all[e * na..(e + 1) * na],
-                            delta,
-                            plays: &near[e],
-                            m: cfg.abap.m,
-                            k: cfg.abap.k,
-                            uninformed: cfg.abap.uninformed,
-                        };
-                        let mut why = [Why::default(); MAX_ROBOTS];
-                        let u = policy::joint_action(team, &shared, in_d, explore, rng, &mut why);
+                        let (u, inside, why) = decider.decide(e, &near[e], in_d, rng);
                         *action = u;
-                        (e, Some((in_d[u as usize], why)))
+                        (e, Some((inside, why)))
                     },
                 )
                 .collect::<Vec<_>>()
@@ -421,8 +445,8 @@ impl Envs {
                     Some(coordinated as u64)
                 })
                 .sum();
-            lap(&mut clock, &mut self.phases.choose);
         }
+        lap(&mut clock, &mut self.phases.choose);
         // The true dynamics and the observations.
         let n = self.game.robots;
         let game = &self.game;

@@ -14,20 +14,25 @@ fn cfg(method: Method) -> Config {
     c
 }
 
+/// `f` run on a pool of `n` threads.
+fn on_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
 #[test]
 fn same_seed_same_result_whatever_the_threads() {
     let g = game(2, CAMERA);
     let c = cfg(Method::Caql);
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap()
-        .install(|| train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap());
-    let two = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap()
-        .install(|| train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap());
+    let one = on_threads(1, || {
+        train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap()
+    });
+    let two = on_threads(2, || {
+        train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap()
+    });
     assert!(
         one.theta
             .iter()
@@ -396,22 +401,14 @@ fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
         }
         steps
     };
-    let steps = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap()
-        .install(|| run(&c));
+    let steps = on_threads(2, || run(&c));
     let (actions, plays) = &steps[0];
     let m = c.abap.m;
     for e in 0..c.learn.envs {
         let expect: Vec<(u32, u64)> = (0..e).rev().take(m).map(|i| (actions[i], 0)).collect();
         assert_eq!(plays[e], expect, "environment {e}");
     }
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap()
-        .install(|| run(&c));
+    let one = on_threads(1, || run(&c));
     assert_eq!(one, steps, "1 thread vs 2");
     c.abap.same_key = caql::config::SameKey::AtOnce;
     let at_once = run(&c);
