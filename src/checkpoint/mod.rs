@@ -339,7 +339,8 @@ fn check_snapshot(h: &Header, s: &state::Snapshot) -> std::result::Result<(), St
             return bad("has unsorted, repeated or out-of-range joint states");
         }
         let total: f64 = b.p.iter().map(|&p| p as f64).sum();
-        if b.p.iter().any(|p| !(p.is_finite() && *p > 0.0)) || (total - 1.0).abs() > 1e-3 {
+        // Zero entries are allowed: the filter keeps an entry whose weight underflowed in f32.
+        if b.p.iter().any(|p| !(p.is_finite() && *p >= 0.0)) || (total - 1.0).abs() > 1e-3 {
             return bad("is not a probability distribution");
         }
     }

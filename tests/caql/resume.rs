@@ -387,6 +387,25 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
             caql::checkpoint::decode(&bytes, Path::new("ck.bin")).map(|_| ())
         };
     decode(&header, &theta, visits.as_deref(), &tr.history).expect("the genuine one reads");
+    // The filter keeps an entry whose weight underflowed to zero; such a belief is genuine.
+    let mut zero_entry = header.clone();
+    zero_entry.resume.as_mut().unwrap().beliefs[0] = caql::belief::sparse::SparseBelief {
+        initial: false,
+        idx: vec![2, 5],
+        p: vec![1.0, 0.0],
+    };
+    decode(&zero_entry, &theta, visits.as_deref(), &tr.history)
+        .expect("a belief with an underflowed entry reads");
+    let mut negative = header.clone();
+    negative.resume.as_mut().unwrap().beliefs[0] = caql::belief::sparse::SparseBelief {
+        initial: false,
+        idx: vec![2, 5],
+        p: vec![1.5, -0.5],
+    };
+    assert!(
+        decode(&negative, &theta, visits.as_deref(), &tr.history).is_err(),
+        "a negative entry is refused"
+    );
     let mut nan = theta.clone();
     nan[7] = f32::NAN;
     let mut neg = visits.clone().unwrap();
