@@ -117,6 +117,9 @@ impl Keep {
     }
 }
 
+/// A trial's decision in flight: the poses, the entries and the beliefs at it.
+type Pending = (Vec<Pose>, Vec<Entry>, Vec<Vec<(usize, f64)>>);
+
 /// Records every step of the batch in flight, then keeps the chosen trials' lines.
 pub struct Recorder {
     game: std::sync::Arc<TeamGame>,
@@ -126,7 +129,7 @@ pub struct Recorder {
     limit: usize,
     /// The batch in flight: each trial's steps, and the poses and beliefs at its decision.
     steps: Vec<Vec<Step>>,
-    pending: Vec<Option<(Vec<Pose>, Vec<Entry>, Vec<Vec<(usize, f64)>>)>>,
+    pending: Vec<Option<Pending>>,
     pub lines: Vec<Line>,
     pub kept: usize,
 }

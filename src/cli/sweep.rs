@@ -28,8 +28,6 @@ struct Job {
     commands: Vec<Vec<String>>,
 }
 
-/// The rules `caql sweep` also judges on each CAQL run's theta and history.
-
 fn shell_quote(s: &str) -> String {
     if s.chars()
         .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))

@@ -106,11 +106,10 @@ pub(crate) fn train_run(
     let every = cfg.learn.checkpoint_every;
     let stop = interrupt::requested;
     while trainer.t() < total {
-        let next = if every == 0 {
-            total
-        } else {
-            (trainer.t() / every + 1) * every
-        };
+        let next = trainer
+            .t()
+            .checked_div(every)
+            .map_or(total, |k| (k + 1) * every);
         if let Err(e) = trainer.run(next, &mut |d, _| pb.set_position(d), &stop) {
             // The last periodic checkpoint, if any, stays: it holds finite values.
             pb.finish_and_clear();

@@ -87,6 +87,7 @@ impl Watch for Blind {
 /// the start configuration and the initial belief; a trial ends at the goal. With
 /// `eval.history = "extend"` the trials' plays enter (a copy of) the history, stamped with one
 /// clock that runs on across batches, so "most recent" stays well defined.
+#[allow(clippy::too_many_arguments)] // one call site per command; a struct would only rename them
 pub fn evaluate(
     cfg: &Config,
     game: &Arc<TeamGame>,

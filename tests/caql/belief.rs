@@ -108,14 +108,14 @@ fn zero_likelihood_falls_back_to_the_prediction() {
     let mut b = vec![0.0; g.joint_states];
     b[g.start_state()] = 1.0;
     // Readings of cells far from both robots have zero likelihood.
-    let z = [4 * 5 + 0, 4 * 2 + 0];
+    let z = [4 * 5, 4 * 2];
     let (nb, fell) = exact::update(&g, &b, 15, &z);
     assert!(fell);
     assert!(nb.iter().all(|p| p.is_finite()));
     let pred = exact::predict(&g, &b, 15);
     assert!(nb.iter().zip(&pred).all(|(a, p)| (a - p).abs() < 1e-12));
     let mut cpu = CpuBackend::new(g.clone(), 1);
-    cpu.filter(&[15], &[z[0] as u32, z[1] as u32], &[false], None);
+    cpu.filter(&[15], &[z[0], z[1]], &[false], None);
     assert!(cpu.belief(0).iter().all(|e| e.1.is_finite()));
 }
 
@@ -180,7 +180,7 @@ fn q_values_and_updates_use_the_belief() {
     let theta: Vec<f32> = (0..g.joint_states * na).map(|k| (k % 7) as f32).collect();
     let mut q = vec![0.0; 2 * na];
     cpu.set_theta(&theta);
-    cpu.observe(0.0, &mut q, &mut vec![0; 2], None);
+    cpu.observe(0.0, &mut q, &mut [0; 2], None);
     let b0 = exact::initial(&g);
     for u in 0..na {
         let want: f64 = (0..g.joint_states)

@@ -82,7 +82,7 @@ fn a_mixed_team_learns_and_its_history_holds_everyones_parts() {
     let c = cfg(&[Rule::Caql, Rule::Random]);
     let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
     assert!(t.theta.iter().all(|v| v.is_finite()));
-    assert!(t.history.len() > 0);
+    assert!(!t.history.is_empty());
     let space = JointSpace { agents: 2, own: 4 };
     let mut seen = [false; 4];
     for slot in 0..t.history.len() as u32 {

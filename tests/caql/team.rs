@@ -42,7 +42,7 @@ fn successors_sum_to_one_and_keep_cells_distinct() {
 fn camera_readings_follow_their_likelihood() {
     let g = game(2, CAMERA);
     let mut rng = Stream::new(7, 0);
-    let s = 4 * 1 + 2;
+    let s = 4 + 2;
     let n = 200_000;
     let mut counts = vec![0usize; g.s1];
     for _ in 0..n {
