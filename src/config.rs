@@ -362,7 +362,7 @@ impl Default for Config {
                 history: 20_000,
                 metric: Metric::L2,
                 uninformed: default_uninformed(),
-                same_key: SameKey::AtOnce,
+                same_key: SameKey::InTurn,
             },
             eval: EvalConfig {
                 trials: 2000,

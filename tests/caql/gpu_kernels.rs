@@ -601,6 +601,10 @@ fn training_on_the_gpu_follows_the_cpu_learning_curve() {
         c.learn.envs = 6;
         c.learn.log_every = 300;
         c.abap.history = 500;
+        // At once: in turn, one near-tie that f32 order flips reaches every environment that
+        // shares the key in that step, so the curves part sooner. The host code that orders
+        // the turns is the same for both backends; their agreement is what is tested here.
+        c.abap.same_key = caql::config::SameKey::AtOnce;
         let a = caql::learn::train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
         let b = caql::learn::train::train(&c, &g, &gpu, &mut |_, _| {}).unwrap();
         assert_eq!(a.curve.len(), b.curve.len());
