@@ -58,11 +58,10 @@ impl Phases {
     }
 }
 
-/// One key's environments for `choose_in_turn`: the query, then each environment and its
-/// agents' streams.
-type Group<'a> = (u32, Vec<(u32, &'a mut Vec<Stream>)>);
-/// One decision of `choose_in_turn`: environment, joint action, whether in D, why, the plays.
-type Turn = (u32, u32, bool, [Why; MAX_ROBOTS], Vec<(u32, u64)>);
+/// One environment of `choose_in_turn`: its index, its agents' streams, and where its plays go.
+type Seat<'a> = (u32, &'a mut Vec<Stream>, &'a mut Vec<(u32, u64)>);
+/// One decision of `choose_in_turn`: environment, joint action, whether in D, why.
+type Turn = (u32, u32, bool, [Why; MAX_ROBOTS]);
 
 /// What every environment's decision in one step reads: its Q-row, its D_t, the rules.
 struct Decider<'a> {
@@ -114,6 +113,7 @@ impl Decider<'_> {
 fn choose_in_turn(
     decider: &Decider,
     agent_rng: &mut [Vec<Stream>],
+    near: &mut [Vec<(u32, u64)>],
     query_of: &[u32],
     answers: &[Vec<(u32, u64)>],
     t: u64,
@@ -126,44 +126,45 @@ fn choose_in_turn(
         .map(|e| (query_of[e], e as u32))
         .collect();
     runs.sort_unstable();
-    let mut rngs: Vec<Option<&mut Vec<Stream>>> = agent_rng.iter_mut().map(Some).collect();
-    let groups: Vec<Group> = runs
-        .chunk_by(|a, b| a.0 == b.0)
-        .map(|g| {
-            let envs = g.iter().map(|&(_, e)| {
-                (
-                    e,
-                    rngs[e as usize].take().expect("one group per environment"),
-                )
-            });
-            (g[0].0, envs.collect())
+    // Each environment's streams and plays, handed out once in key order.
+    let mut seats: Vec<Option<Seat>> = agent_rng
+        .iter_mut()
+        .zip(near.iter_mut())
+        .enumerate()
+        .map(|(e, (rng, plays))| Some((e as u32, rng, plays)))
+        .collect();
+    let mut ordered: Vec<(u32, Seat)> = runs
+        .iter()
+        .map(|&(q, e)| {
+            (
+                q,
+                seats[e as usize].take().expect("one seat per environment"),
+            )
         })
         .collect();
-    let chosen: Vec<Vec<Turn>> = groups
+    let groups: Vec<&mut [(u32, Seat)]> = ordered.chunk_by_mut(|a, b| a.0 == b.0).collect();
+    groups
         .into_par_iter()
+        .with_min_len(16)
         .map_init(
-            || vec![false; na],
-            |in_d, (query, envs)| {
-                let answer = &answers[query as usize];
-                let mut before: Vec<u32> = Vec::new();
-                let mut out = Vec::with_capacity(envs.len());
-                for (e, rng) in envs {
-                    let plays: Vec<(u32, u64)> = before
-                        .iter()
-                        .rev()
-                        .map(|&u| (u, t))
-                        .chain(answer.iter().copied())
-                        .take(m)
-                        .collect();
-                    let (u, inside, why) = decider.decide(e as usize, &plays, in_d, rng);
+            || (vec![false; na], Vec::new()),
+            |(in_d, before), group| {
+                let answer = &answers[group[0].0 as usize];
+                before.clear();
+                let mut out = Vec::with_capacity(group.len());
+                for (_, (e, rng, plays)) in group.iter_mut() {
+                    plays.clear();
+                    let newest = before.iter().rev().map(|&u| (u, t));
+                    plays.extend(newest.chain(answer.iter().copied()).take(m));
+                    let (u, inside, why) = decider.decide(*e as usize, plays, in_d, rng);
                     before.push(u);
-                    out.push((e, u, inside, why, plays));
+                    out.push((*e, u, inside, why));
                 }
                 out
             },
         )
-        .collect();
-    chosen.into_iter().flatten().collect()
+        .flatten()
+        .collect()
 }
 
 /// Adds the seconds since `clock` to `phase` and restarts the clock.
@@ -399,19 +400,19 @@ impl Envs {
             let turns = choose_in_turn(
                 &decider,
                 &mut self.agent_rng,
+                &mut self.near,
                 &self.query_of,
                 &self.answers,
                 t,
                 done,
             );
-            for (e, u, inside, why, plays) in turns {
+            for (e, u, inside, why) in turns {
                 let e = e as usize;
                 self.actions[e] = u;
                 totals.coordinated += inside as u64;
                 if self.record {
                     self.why[e] = why;
                 }
-                self.near[e] = plays;
             }
         } else {
             // Every environment draws from its own streams, so the environments run in parallel
