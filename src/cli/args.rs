@@ -249,6 +249,9 @@ pub(crate) enum Cmd {
         /// Trials per evaluation of --quality.
         #[arg(long, default_value_t = 500)]
         quality_trials: usize,
+        /// Seeds of the --quality runs, comma-separated: one row per seed.
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        quality_seeds: Vec<u64>,
         /// Instead: the nearest-play search alone over this run's saved history, its newest
         /// --envs plays as the queries.
         #[arg(long)]

@@ -374,6 +374,9 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         if !(q.share > 0.0 && q.share <= 1.5) {
             return Err(Error::invalid("--quality", "must be a share in (0, 1.5]").into());
         }
+        if q.seeds.is_empty() {
+            return Err(Error::invalid("--quality-seeds", "name at least one seed").into());
+        }
         if q.every == 0 || q.budget == 0 || q.trials == 0 {
             return Err(Error::invalid(
                 "--quality-every",
@@ -384,14 +387,19 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         let mut rows = Vec::new();
         for dev in &devices {
             for s in &a.scenarios {
-                for &e in &a.envs {
-                    let row = super::quality::time_to_quality(dev, s, e, q)?;
+                for (&e, &seed) in a
+                    .envs
+                    .iter()
+                    .flat_map(|e| q.seeds.iter().map(move |s| (e, s)))
+                {
+                    let row = super::quality::time_to_quality(dev, s, e, seed, q)?;
                     if !cli.quiet && !cli.json {
                         println!(
-                            "{:<28} {:<9} E={:<6} {} (target return {:.3} = {} x QMDP's {:.3}; {} transitions)",
+                            "{:<28} {:<9} E={:<6} seed {:<3} {} (target return {:.3} = {} x QMDP's {:.3}; {} transitions)",
                             dev.describe().chars().take(28).collect::<String>(),
                             s,
                             e,
+                            seed,
                             row["seconds_to_target"]
                                 .as_f64()
                                 .map_or("not reached".into(), |t| format!(

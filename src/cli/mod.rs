@@ -276,6 +276,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             quality_every,
             quality_budget,
             quality_trials,
+            quality_seeds,
             history,
         } => bench::bench(
             cli,
@@ -289,6 +290,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                     every: *quality_every,
                     budget: *quality_budget,
                     trials: *quality_trials,
+                    seeds: quality_seeds.clone(),
                 }),
                 history: history.clone(),
             },

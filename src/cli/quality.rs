@@ -19,13 +19,22 @@ pub struct QualityArgs {
     pub budget: u64,
     /// Trials per evaluation.
     pub trials: usize,
+    /// One run per seed.
+    pub seeds: Vec<u64>,
 }
 
 /// One row: seconds of training to the target, or null when the budget ran out first.
-pub fn time_to_quality(dev: &Device, scenario: &str, e: usize, q: &QualityArgs) -> Result<Value> {
+pub fn time_to_quality(
+    dev: &Device,
+    scenario: &str,
+    e: usize,
+    seed: u64,
+    q: &QualityArgs,
+) -> Result<Value> {
     let mut cfg = Config::default();
     cfg.game.scenario = scenario.into();
     cfg.learn.envs = e;
+    cfg.learn.seed = seed;
     cfg.learn.transitions = q.budget;
     cfg.eval.trials = q.trials;
     let game = game_of(&cfg)?;
@@ -70,7 +79,7 @@ pub fn time_to_quality(dev: &Device, scenario: &str, e: usize, q: &QualityArgs) 
         }
     }
     Ok(json!({
-        "backend": dev.describe(), "scenario": scenario, "envs": e,
+        "backend": dev.describe(), "scenario": scenario, "envs": e, "seed": seed,
         "qmdp_return": reference.mean_return, "target_return": target,
         "seconds_to_target": reached, "transitions": trainer.t(), "points": points,
     }))
