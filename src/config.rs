@@ -258,8 +258,8 @@ pub struct AbapConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SameKey {
-    #[default]
     AtOnce,
+    #[default]
     InTurn,
 }
 
@@ -362,7 +362,7 @@ impl Default for Config {
                 history: 20_000,
                 metric: Metric::L2,
                 uninformed: default_uninformed(),
-                same_key: SameKey::InTurn,
+                same_key: SameKey::default(),
             },
             eval: EvalConfig {
                 trials: 2000,

@@ -465,7 +465,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 let train_phases = json!({
                     "observe": share(steps.observe), "search": abap, "choose": share(steps.choose),
                     "dynamics": share(steps.dynamics), "filter": share(steps.filter),
-                    "learn": share(steps.learn), "history": share(steps.history),
+                    "learn": share(steps.learn), "resets": share(steps.resets),
                 });
                 let (no_coord, _, _) = train_step(dev, &game, e, a.seconds, Method::NoCoord)?;
                 let kernels = match dev {

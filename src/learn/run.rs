@@ -30,20 +30,10 @@ pub struct Phases {
     /// The theta update.
     pub learn: f64,
     /// The episodes' ends and resets.
-    pub history: f64,
+    pub resets: f64,
 }
 
 impl Phases {
-    pub fn total(&self) -> f64 {
-        self.observe
-            + self.search
-            + self.choose
-            + self.dynamics
-            + self.filter
-            + self.learn
-            + self.history
-    }
-
     /// `self - before`, phase by phase.
     pub fn since(&self, before: &Phases) -> Phases {
         Phases {
@@ -53,7 +43,7 @@ impl Phases {
             dynamics: self.dynamics - before.dynamics,
             filter: self.filter - before.filter,
             learn: self.learn - before.learn,
-            history: self.history - before.history,
+            resets: self.resets - before.resets,
         }
     }
 }
@@ -143,28 +133,29 @@ fn choose_in_turn(
         })
         .collect();
     let groups: Vec<&mut [(u32, Seat)]> = ordered.chunk_by_mut(|a, b| a.0 == b.0).collect();
-    groups
+    // One list of turns per rayon task, not per key.
+    let lists: Vec<Vec<Turn>> = groups
         .into_par_iter()
         .with_min_len(16)
-        .map_init(
-            || (vec![false; na], Vec::new()),
-            |(in_d, before), group| {
+        .fold(
+            || (vec![false; na], Vec::new(), Vec::new()),
+            |(mut in_d, mut before, mut out), group| {
                 let answer = &answers[group[0].0 as usize];
                 before.clear();
-                let mut out = Vec::with_capacity(group.len());
                 for (_, (e, rng, plays)) in group.iter_mut() {
                     plays.clear();
                     let newest = before.iter().rev().map(|&u| (u, t));
                     plays.extend(newest.chain(answer.iter().copied()).take(m));
-                    let (u, inside, why) = decider.decide(*e as usize, plays, in_d, rng);
+                    let (u, inside, why) = decider.decide(*e as usize, plays, &mut in_d, rng);
                     before.push(u);
                     out.push((*e, u, inside, why));
                 }
-                out
+                (in_d, before, out)
             },
         )
-        .flatten()
-        .collect()
+        .map(|(_, _, out)| out)
+        .collect();
+    lists.into_iter().flatten().collect()
 }
 
 /// Adds the seconds since `clock` to `phase` and restarts the clock.
@@ -565,7 +556,7 @@ impl Envs {
         if !ends.is_empty() {
             self.reset(&ends);
         }
-        lap(&mut clock, &mut self.phases.history);
+        lap(&mut clock, &mut self.phases.resets);
         Ok(totals)
     }
 }
