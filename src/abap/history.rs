@@ -245,6 +245,9 @@ pub struct Scratch {
 /// Buckets of one state's posting list, by the probability the key gives the state.
 const BUCKETS: usize = 16;
 
+/// How many plays per answer the first bound reads (`History::seed_bound`).
+const SEED_PLAYS: usize = 4;
+
 /// The bucket of a probability (a state's probabilities lie in [0, 1]).
 #[inline]
 fn bucket(p: f32) -> usize {
@@ -537,16 +540,20 @@ impl History {
                 if to + 1e-6 < lo || from - 1e-6 > hi {
                     continue;
                 }
+                // A play's first meeting is recorded without a branch: whether it was met
+                // before is a coin toss that a predicted branch loses about half the time.
+                let mut len = w.list.len();
+                w.list.resize(len + list.len(), 0);
                 for &(slot, px) in list {
                     let s = slot as usize;
-                    if !w.touched[s] {
-                        w.touched[s] = true;
-                        w.list.push(slot);
-                    }
+                    w.list[len] = slot;
+                    len += !w.touched[s] as usize;
+                    w.touched[s] = true;
                     let a = &mut w.acc[s];
                     a.0 += self.metric.shared(qx, px);
                     a.1 += self.metric.term(px, 0.0);
                 }
+                w.list.truncate(len);
             }
             // The bound costs a pass over the plays met, so it is sought again only once
             // `lacking` has come halfway to it: a query whose nearest plays are far walks all
@@ -651,14 +658,18 @@ impl History {
         o
     }
 
-    /// A first bound on the m-th nearest distance, before any list is walked: the m-th
-    /// smallest measured distance of a few plays whose probability at the query's most probable
-    /// state `x` is nearest the query's `qx` (its own bucket first, then outward). Infinite if
-    /// fewer than m plays hold `x`. The query is spread in `dense`.
+    /// A first bound on the m-th nearest distance, before any list is walked, from the
+    /// postings of the query's most probable state `x` alone: every state's part of the
+    /// overlap is non-negative, so a play with probability `px` there is at most
+    /// `|q| + |p| - 2 shared(qx, px)` away, and the m-th smallest of these over any m plays
+    /// bounds the m-th nearest distance. It reads no key, so it can afford more plays: those
+    /// whose probability at x is nearest `qx` (its own bucket first, then outward). Infinite if
+    /// fewer than m plays hold `x`.
     fn seed_bound(&self, x: u32, qx: f32, qn: f64, m: usize, w: &mut Scratch) -> f64 {
         let Some(lists) = self.postings.get(&x) else {
             return f64::INFINITY;
         };
+        let want = SEED_PLAYS * m;
         w.values.clear();
         let home = bucket(qx) as isize;
         for step in 0..2 * BUCKETS as isize {
@@ -671,15 +682,12 @@ impl History {
             if b < 0 || b >= BUCKETS as isize {
                 continue;
             }
-            for &(slot, _) in &lists.0[b as usize] {
-                let s = slot as usize;
-                w.values
-                    .push(qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s));
-                if w.values.len() == 2 * m {
-                    break;
-                }
-            }
-            if w.values.len() == 2 * m {
+            let list = &lists.0[b as usize];
+            let take = list.len().min(want - w.values.len());
+            w.values.extend(list[..take].iter().map(|&(slot, px)| {
+                qn + self.norms[slot as usize] - 2.0 * self.metric.shared(qx, px)
+            }));
+            if w.values.len() == want {
                 break;
             }
         }
