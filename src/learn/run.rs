@@ -4,6 +4,7 @@
 use super::policy::{self, Shared, Why};
 use crate::abap::bap::JointSpace;
 use crate::abap::history::{BeliefKey, History, KeyBits, Play, Scratch};
+use std::sync::Mutex;
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
@@ -196,6 +197,9 @@ pub struct Envs {
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
     answers: Vec<Vec<(u32, u64)>>,
+    /// The search's work spaces, lent to rayon's jobs and given back: a fresh one would be
+    /// allocated and zeroed per job (tens per step), each as large as the history.
+    scratch: Mutex<Vec<Scratch>>,
     skip: Vec<bool>,
     coeff: Vec<f32>,
     target: Vec<f32>,
@@ -240,6 +244,7 @@ impl Envs {
             query_of: Vec::new(),
             queries: Vec::new(),
             answers: Vec::new(),
+            scratch: Mutex::new(Vec::new()),
             skip: vec![false; e],
             coeff: vec![0.0; e],
             target: vec![0.0; e],
@@ -314,7 +319,7 @@ impl Envs {
         self.answers[..queries.len()]
             .par_iter_mut()
             .zip(queries.par_iter())
-            .for_each_init(Scratch::default, |w, (out, &e)| {
+            .for_each_init(|| Lent::from(&self.scratch), |w, (out, &e)| {
                 out.clear();
                 out.extend(history.nearest_in(&keys[e], m, w).into_iter().map(|n| {
                     let p = history.play(n.slot);
@@ -579,5 +584,42 @@ fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::err
             transitions: t,
             what: format!("{what} of joint action {u} in environment {e} is {v}"),
         }),
+    }
+}
+
+/// A work space taken from a pool for one rayon job, given back when the job ends.
+struct Lent<'a> {
+    pool: &'a Mutex<Vec<Scratch>>,
+    w: Scratch,
+}
+
+impl<'a> Lent<'a> {
+    fn from(pool: &'a Mutex<Vec<Scratch>>) -> Lent<'a> {
+        let w = pool.lock().map(|mut p| p.pop()).ok().flatten();
+        Lent {
+            pool,
+            w: w.unwrap_or_default(),
+        }
+    }
+}
+
+impl Drop for Lent<'_> {
+    fn drop(&mut self) {
+        if let Ok(mut p) = self.pool.lock() {
+            p.push(std::mem::take(&mut self.w));
+        }
+    }
+}
+
+impl std::ops::Deref for Lent<'_> {
+    type Target = Scratch;
+    fn deref(&self) -> &Scratch {
+        &self.w
+    }
+}
+
+impl std::ops::DerefMut for Lent<'_> {
+    fn deref_mut(&mut self) -> &mut Scratch {
+        &mut self.w
     }
 }
