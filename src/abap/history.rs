@@ -56,15 +56,39 @@ impl BeliefKey {
     }
 
     /// The key of a sparse belief: its `KEY_LEN` largest entries, ties to the lower index.
+    /// Kept in a fixed array as they come (every environment builds one per step, so no heap).
     pub fn top(idx: &[u32], p: &[f32]) -> BeliefKey {
-        let mut order: Vec<usize> = (0..idx.len()).collect();
-        if order.len() > KEY_LEN {
-            order.select_nth_unstable_by(KEY_LEN - 1, |&a, &b| {
-                p[b].total_cmp(&p[a]).then(idx[a].cmp(&idx[b]))
-            });
-            order.truncate(KEY_LEN);
+        // Ranks before: larger probability, then lower joint state.
+        let before = |a: (f32, u32), b: (f32, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).is_lt();
+        let mut best = [(0.0f32, 0u32); KEY_LEN];
+        let mut n = 0;
+        for (&x, &px) in idx.iter().zip(p) {
+            let e = (px, x);
+            if n == KEY_LEN {
+                if !before(e, best[n - 1]) {
+                    continue;
+                }
+                n -= 1;
+            }
+            let mut j = n;
+            while j > 0 && before(e, best[j - 1]) {
+                best[j] = best[j - 1];
+                j -= 1;
+            }
+            best[j] = e;
+            n += 1;
         }
-        BeliefKey::from_pairs(order.into_iter().map(|i| (idx[i], p[i])))
+        let best = &mut best[..n];
+        best.sort_unstable_by_key(|e| e.1);
+        let mut k = BeliefKey {
+            len: n as u8,
+            ..Default::default()
+        };
+        for (i, &(px, x)) in best.iter().enumerate() {
+            k.idx[i] = x;
+            k.p[i] = px;
+        }
+        k
     }
 
     pub fn entries(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
