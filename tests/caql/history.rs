@@ -189,3 +189,19 @@ fn many_copies_of_a_key_apart_from_the_query_answer_as_a_scan() {
         }
     }
 }
+
+#[test]
+fn a_key_is_the_largest_entries_ties_to_the_lower_state() {
+    let mut rng = Stream::new(11, 0);
+    for _ in 0..500 {
+        let n = rng.below(40);
+        let idx: Vec<u32> = (0..n as u32).map(|i| i * 3 + rng.below(3) as u32).collect();
+        // Coarse values so that ties at the cut really occur.
+        let p: Vec<f32> = (0..n).map(|_| rng.below(6) as f32 / 5.0).collect();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(idx[a].cmp(&idx[b])));
+        order.truncate(caql::abap::history::KEY_LEN);
+        let want = BeliefKey::from_pairs(order.iter().map(|&i| (idx[i], p[i])));
+        assert_eq!(BeliefKey::top(&idx, &p), want, "idx {idx:?} p {p:?}");
+    }
+}
