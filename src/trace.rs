@@ -55,7 +55,8 @@ pub struct Entry {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Choice {
     pub rule: String,
-    /// `rule`, `joint`, or ABAP's branch: `recent`, `best-response`, `uninformed`, `few-plays`.
+    /// `rule`, `joint`, or ABAP's branch: `sole`, `recent`, `best-response`, `uninformed`,
+    /// `few-plays`.
     pub why: String,
     pub action: String,
 }

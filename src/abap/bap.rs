@@ -126,6 +126,8 @@ fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> (usize, b
 /// Which branch of BAP chose an action (for `caql trace`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Branch {
+    /// D holds one joint action: its part, with no play drawn (see `sole`).
+    Sole,
     /// Fewer than m plays to sample from: a uniform own action.
     FewPlays,
     /// The bias: the samples agree on the others' profile and it fits D, so the agent keeps
@@ -140,11 +142,27 @@ pub enum Branch {
 impl Branch {
     pub fn name(self) -> &'static str {
         match self {
+            Branch::Sole => "sole",
             Branch::FewPlays => "few-plays",
             Branch::Recent => "recent",
             Branch::BestResponse => "best-response",
             Branch::Uninformed => "uninformed",
         }
+    }
+}
+
+/// D's one member, where D holds one and the uninformed case plays a part of D: then every
+/// branch of BAP gives the agent its part of that member (the bias and the best response score
+/// only it; the uninformed case draws it), so no play need be drawn or even found. With
+/// `Uninformed::Any` the uninformed case may play anything, so BAP runs in full.
+pub fn sole(in_d: &[bool], uninformed: Uninformed) -> Option<u32> {
+    if uninformed != Uninformed::OwnPartOfD {
+        return None;
+    }
+    let mut members = (0..in_d.len()).filter(|&u| in_d[u]);
+    match (members.next(), members.next()) {
+        (Some(u), None) => Some(u as u32),
+        _ => None,
     }
 }
 
@@ -155,6 +173,9 @@ pub fn bap(d: &Decision, rng: &mut Stream) -> usize {
 
 /// BAP: the agent's own action and the branch that chose it.
 pub fn bap_branch(d: &Decision, rng: &mut Stream) -> (usize, Branch) {
+    if let Some(u) = sole(d.in_d, d.uninformed) {
+        return (d.space.part(u, d.agent), Branch::Sole);
+    }
     if d.plays.len() < d.m {
         return (rng.below(d.space.own), Branch::FewPlays);
     }

@@ -2,9 +2,8 @@
 //! backend and (when learning) the summed approximate Q-learning update of docs/model.md, "Learning".
 
 use super::policy::{self, Shared, Why};
-use crate::abap::bap::JointSpace;
+use crate::abap::bap::{JointSpace, Uninformed};
 use crate::abap::history::{BeliefKey, History, KeyBits, Play, Scratch};
-use std::sync::Mutex;
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
@@ -12,7 +11,7 @@ use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Seconds per phase of `Envs::step`, summed over steps: where a step's time goes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -197,6 +196,8 @@ pub struct Envs {
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
     answers: Vec<Vec<(u32, u64)>>,
+    /// Per distinct query: whether some environment asking it reads the answer.
+    needed: Vec<bool>,
     /// The search's work spaces, lent to rayon's jobs and given back: a fresh one would be
     /// allocated and zeroed per job (tens per step), each as large as the history.
     scratch: Mutex<Vec<Scratch>>,
@@ -244,6 +245,7 @@ impl Envs {
             query_of: Vec::new(),
             queries: Vec::new(),
             answers: Vec::new(),
+            needed: Vec::new(),
             scratch: Mutex::new(Vec::new()),
             skip: vec![false; e],
             coeff: vec![0.0; e],
@@ -297,11 +299,19 @@ impl Envs {
     /// Each running environment's m nearest plays, as (joint action, time). Equal keys get
     /// equal answers, so each distinct key is searched once (every environment just reset
     /// asks with the initial belief's key), and the distinct searches run on every core.
-    fn nearest_plays(&mut self, history: &History, m: usize, done: &[bool]) {
+    /// A key whose every environment has a D_t of one joint action is not searched where BAP
+    /// plays that member without a draw (`bap::sole`): its answer would not be read, unless
+    /// a trace records it.
+    fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool]) {
+        let m = cfg.abap.m;
         let (first, of, queries) = (&mut self.first_of, &mut self.query_of, &mut self.queries);
         first.clear();
         of.clear();
         queries.clear();
+        let words = crate::backend::mask_words(self.game.joint_actions);
+        let may_skip = !self.record && cfg.abap.uninformed == Uninformed::OwnPartOfD;
+        let needed = &mut self.needed;
+        needed.clear();
         for (e, k) in self.keys.iter().enumerate() {
             if done[e] {
                 of.push(u32::MAX);
@@ -311,16 +321,23 @@ impl Envs {
             let q = *first.entry(KeyBits::of(k)).or_insert(n);
             if q == n {
                 queries.push(e);
+                needed.push(false);
             }
+            let mask = &self.mask[e * words..(e + 1) * words];
+            let one = mask.iter().map(|w| w.count_ones()).sum::<u32>() == 1;
+            needed[q as usize] |= !(may_skip && one);
             of.push(q);
         }
         let keys = &self.keys;
         self.answers.resize_with(queries.len(), Vec::new);
         self.answers[..queries.len()]
             .par_iter_mut()
-            .zip(queries.par_iter())
-            .for_each_init(|| Lent::from(&self.scratch), |w, (out, &e)| {
+            .zip(queries.par_iter().zip(needed.par_iter()))
+            .for_each_init(|| Lent::from(&self.scratch), |w, (out, (&e, &needed))| {
                 out.clear();
+                if !needed {
+                    return;
+                }
                 out.extend(history.nearest_in(&keys[e], m, w).into_iter().map(|n| {
                     let p = history.play(n.slot);
                     (p.action, p.time)
@@ -375,7 +392,7 @@ impl Envs {
         finite(&self.q, na, done, t, "Q-value")?;
         lap(&mut clock, &mut self.phases.observe);
         if use_history {
-            self.nearest_plays(history, cfg.abap.m, done);
+            self.nearest_plays(history, cfg, done);
         }
         lap(&mut clock, &mut self.phases.search);
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));

@@ -248,3 +248,36 @@ fn conflicts_in_d_are_pairs_whose_parts_do_not_combine() {
     assert!(!three.conflict(&(0..8).collect::<Vec<u32>>()));
     assert!(three.conflict(&[0, 7]));
 }
+
+#[test]
+fn a_sole_optimal_joint_action_is_played_without_a_draw_or_a_play() {
+    let space = JointSpace { agents: 2, own: 3 };
+    let mut in_d = vec![false; 9];
+    in_d[space.with_part(space.with_part(0, 0, 2), 1, 1) as usize] = true;
+    // Plays none of whose samples complete into D, and no plays at all.
+    let misleading: Vec<(u32, u64)> = (0..12).map(|t| (0, t)).collect();
+    for plays in [&misleading[..], &[]] {
+        for agent in 0..2 {
+            let d = Decision {
+                space,
+                agent,
+                plays,
+                m: 12,
+                k: 3,
+                in_d: &in_d,
+                uninformed: Uninformed::OwnPartOfD,
+            };
+            let mut rng = Stream::new(3, 0);
+            let untouched = rng.clone();
+            let (a, branch) = bap::bap_branch(&d, &mut rng);
+            assert_eq!((a, branch), ([2, 1][agent], bap::Branch::Sole));
+            assert_eq!(rng, untouched, "a sole member draws nothing");
+            // Read literally, the uninformed case may play anything: BAP runs in full.
+            let literal = Decision {
+                uninformed: Uninformed::Any,
+                ..d
+            };
+            assert_ne!(bap::bap_branch(&literal, &mut rng).1, bap::Branch::Sole);
+        }
+    }
+}

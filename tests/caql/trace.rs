@@ -89,6 +89,17 @@ fn a_trace_agrees_with_the_evaluation() {
         .unwrap();
         let trials = trials_of(&rec.lines);
         assert_eq!(trials.len(), 23);
+        // The evaluation skips the search where D_t holds one joint action, the trace does
+        // not: these steps are where the two could part.
+        let sole = rec
+            .lines
+            .iter()
+            .filter_map(|l| match l {
+                Line::Step(s) => Some(s.choices.iter().filter(|c| c.why == "sole").count()),
+                _ => None,
+            })
+            .sum::<usize>();
+        assert!(sole > 0, "no step with a sole optimal joint action");
         assert!(trials.iter().enumerate().all(|(i, tr)| tr.trial == i));
         let wins = trials.iter().filter(|t| t.success).count();
         assert_eq!(
