@@ -409,7 +409,11 @@ impl Envs {
             delta,
             explore,
         };
-        if use_history && cfg.abap.same_key == SameKey::InTurn {
+        // Plays enter the history while learning and in an extending evaluation. In turn
+        // stands for that entry, so a frozen evaluation decides at once: its trials stay
+        // independent.
+        let record_plays = use_history && (learn || cfg.eval.history == EvalHistory::Extend);
+        if record_plays && cfg.abap.same_key == SameKey::InTurn {
             let turns = choose_in_turn(
                 &decider,
                 &mut self.agent_rng,
@@ -501,7 +505,6 @@ impl Envs {
         lap(&mut clock, &mut self.phases.dynamics);
         // The plays enter the history beside the filter: the insertions are serial, and the
         // two share nothing, so neither result depends on the other.
-        let record_plays = use_history && (learn || cfg.eval.history == EvalHistory::Extend);
         let (keys, actions) = (&self.keys, &self.actions);
         let (report, ()) = rayon::join(
             || {

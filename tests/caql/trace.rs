@@ -443,3 +443,39 @@ fn bad_traces_and_flags_are_refused() {
         .collect();
     assert!(left.is_empty(), "left behind: {left:?}");
 }
+
+#[test]
+fn a_frozen_evaluation_gives_each_trial_the_same_outcome_in_any_batch() {
+    // In turn, the trials of one batch that share a key would see each other's plays; with
+    // the history frozen no play enters it, so the trials must not depend on their batch.
+    let g = game(2, CAMERA);
+    let mut c = Config::default();
+    c.learn.transitions = 3000;
+    c.learn.envs = 4;
+    c.abap.history = 400;
+    c.eval.trials = 24;
+    c.eval.horizon = 40;
+    let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    let stats: Vec<_> = [1, 5, 24]
+        .into_iter()
+        .map(|batch| {
+            c.eval.batch = batch;
+            evaluate(
+                &c,
+                &g,
+                &Team::All(Method::Caql),
+                &t.theta,
+                &t.history,
+                t.transitions,
+                &Device::Cpu,
+                &mut |_, _| {},
+            )
+            .unwrap()
+        })
+        .collect();
+    for s in &stats[1..] {
+        assert_eq!(s.mean_return, stats[0].mean_return);
+        assert_eq!(s.success, stats[0].success);
+        assert_eq!(s.first_step_collisions, stats[0].first_step_collisions);
+    }
+}
