@@ -333,16 +333,19 @@ impl Envs {
         self.answers[..queries.len()]
             .par_iter_mut()
             .zip(queries.par_iter().zip(needed.par_iter()))
-            .for_each_init(|| Lent::from(&self.scratch), |w, (out, (&e, &needed))| {
-                out.clear();
-                if !needed {
-                    return;
-                }
-                out.extend(history.nearest_in(&keys[e], m, w).into_iter().map(|n| {
-                    let p = history.play(n.slot);
-                    (p.action, p.time)
-                }));
-            });
+            .for_each_init(
+                || Lent::from(&self.scratch),
+                |w, (out, (&e, &needed))| {
+                    out.clear();
+                    if !needed {
+                        return;
+                    }
+                    out.extend(history.nearest_in(&keys[e], m, w).into_iter().map(|n| {
+                        let p = history.play(n.slot);
+                        (p.action, p.time)
+                    }));
+                },
+            );
         for (e, &q) in of.iter().enumerate() {
             self.near[e].clear();
             if q != u32::MAX {
