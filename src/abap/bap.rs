@@ -151,19 +151,21 @@ impl Branch {
     }
 }
 
-/// D's one member, where D holds one and the uninformed case plays a part of D: then every
-/// branch of BAP gives the agent its part of that member (the bias and the best response score
-/// only it; the uninformed case draws it), so no play need be drawn or even found. With
-/// `Uninformed::Any` the uninformed case may play anything, so BAP runs in full.
+/// Whether BAP reads the plays when D holds `members` joint actions. With one member and the
+/// uninformed case playing a part of D, every branch gives the agent its part of that member
+/// (the bias and the best response score only it; the uninformed case draws it), so no play
+/// need be drawn or even found. With `Uninformed::Any` the uninformed case may play anything.
+pub fn needs_plays(members: usize, uninformed: Uninformed) -> bool {
+    !(members == 1 && uninformed == Uninformed::OwnPartOfD)
+}
+
+/// D's one member, where BAP plays it without the plays (`needs_plays`).
 pub fn sole(in_d: &[bool], uninformed: Uninformed) -> Option<u32> {
-    if uninformed != Uninformed::OwnPartOfD {
+    let members = in_d.iter().filter(|&&d| d).count();
+    if needs_plays(members, uninformed) {
         return None;
     }
-    let mut members = (0..in_d.len()).filter(|&u| in_d[u]);
-    match (members.next(), members.next()) {
-        (Some(u), None) => Some(u as u32),
-        _ => None,
-    }
+    in_d.iter().position(|&d| d).map(|u| u as u32)
 }
 
 /// BAP: the agent's own action.

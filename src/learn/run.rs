@@ -2,7 +2,7 @@
 //! backend and (when learning) the summed approximate Q-learning update of docs/model.md, "Learning".
 
 use super::policy::{self, Shared, Why};
-use crate::abap::bap::{JointSpace, Uninformed};
+use crate::abap::bap::{self, JointSpace};
 use crate::abap::history::{BeliefKey, History, KeyBits, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
@@ -300,7 +300,7 @@ impl Envs {
     /// equal answers, so each distinct key is searched once (every environment just reset
     /// asks with the initial belief's key), and the distinct searches run on every core.
     /// A key whose every environment has a D_t of one joint action is not searched where BAP
-    /// plays that member without a draw (`bap::sole`): its answer would not be read, unless
+    /// plays that member without a draw (`bap::needs_plays`): its answer would not be read, unless
     /// a trace records it.
     fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool]) {
         let m = cfg.abap.m;
@@ -309,7 +309,6 @@ impl Envs {
         of.clear();
         queries.clear();
         let words = crate::backend::mask_words(self.game.joint_actions);
-        let may_skip = !self.record && cfg.abap.uninformed == Uninformed::OwnPartOfD;
         let needed = &mut self.needed;
         needed.clear();
         for (e, k) in self.keys.iter().enumerate() {
@@ -324,8 +323,8 @@ impl Envs {
                 needed.push(false);
             }
             let mask = &self.mask[e * words..(e + 1) * words];
-            let one = mask.iter().map(|w| w.count_ones()).sum::<u32>() == 1;
-            needed[q as usize] |= !(may_skip && one);
+            let members = mask.iter().map(|w| w.count_ones() as usize).sum();
+            needed[q as usize] |= self.record || bap::needs_plays(members, cfg.abap.uninformed);
             of.push(q);
         }
         let keys = &self.keys;

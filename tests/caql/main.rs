@@ -56,6 +56,26 @@ fn game_on(map: Map, robots: usize, sensing: Sensing) -> Arc<TeamGame> {
     Arc::new(TeamGame::new(map, robots, sensing, 0.95, 1 << 30).unwrap())
 }
 
+/// The paper's protocol on a trained run, on the CPU.
+fn judge(
+    c: &Config,
+    g: &Arc<TeamGame>,
+    team: &caql::config::Team,
+    t: &caql::learn::train::Trained,
+) -> caql::learn::eval::EvalStats {
+    caql::learn::eval::evaluate(
+        c,
+        g,
+        team,
+        &t.theta,
+        &t.history,
+        t.transitions,
+        &Device::Cpu,
+        &mut |_, _| {},
+    )
+    .unwrap()
+}
+
 const CAMERA: Sensing = Sensing::Camera {
     p_cell: 0.8,
     p_dir: 0.9,

@@ -16,25 +16,6 @@ fn cfg(rules: &[Rule]) -> Config {
     c
 }
 
-fn judge(
-    c: &Config,
-    g: &Arc<TeamGame>,
-    team: &Team,
-    t: &train::Trained,
-) -> caql::learn::eval::EvalStats {
-    caql::learn::eval::evaluate(
-        c,
-        g,
-        team,
-        &t.theta,
-        &t.history,
-        t.transitions,
-        &Device::Cpu,
-        &mut |_, _| {},
-    )
-    .unwrap()
-}
-
 #[test]
 fn team_names_round_trip() {
     for team in [

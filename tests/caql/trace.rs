@@ -3,7 +3,7 @@
 
 use super::*;
 use caql::config::{Method, Rule, Team};
-use caql::learn::eval::{evaluate, evaluate_watched};
+use caql::learn::eval::evaluate_watched;
 use caql::learn::train;
 use caql::trace::{Header, Keep, Line, Recorder};
 use std::process::Command;
@@ -34,19 +34,25 @@ fn trials_of(lines: &[Line]) -> Vec<caql::trace::Trial> {
         .collect()
 }
 
-/// Trial i of a trace is trial i of the protocol, across batches and with a history that the
-/// trials extend.
-#[test]
-fn a_trace_agrees_with_the_evaluation() {
+/// A short CAQL run on the small map, and its config set for `trials` trials of 40 steps.
+fn small_run(trials: usize) -> (Arc<TeamGame>, Config, train::Trained) {
     let g = game(2, CAMERA);
     let mut c = Config::default();
     c.learn.transitions = 3000;
     c.learn.envs = 4;
     c.abap.history = 400;
-    c.eval.trials = 23;
-    c.eval.batch = 7;
+    c.eval.trials = trials;
     c.eval.horizon = 40;
     let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    (g, c, t)
+}
+
+/// Trial i of a trace is trial i of the protocol, across batches and with a history that the
+/// trials extend.
+#[test]
+fn a_trace_agrees_with_the_evaluation() {
+    let (g, mut c, t) = small_run(23);
+    c.eval.batch = 7;
     for (history, team) in [
         (caql::config::EvalHistory::Frozen, Team::All(Method::Caql)),
         (caql::config::EvalHistory::Extend, Team::All(Method::Caql)),
@@ -56,17 +62,7 @@ fn a_trace_agrees_with_the_evaluation() {
         ),
     ] {
         c.eval.history = history;
-        let stats = evaluate(
-            &c,
-            &g,
-            &team,
-            &t.theta,
-            &t.history,
-            t.transitions,
-            &Device::Cpu,
-            &mut |_, _| {},
-        )
-        .unwrap();
+        let stats = judge(&c, &g, &team, &t);
         let mut rec = Recorder::new(
             g.clone(),
             vec!["caql".into(); 2],
@@ -448,29 +444,12 @@ fn bad_traces_and_flags_are_refused() {
 fn a_frozen_evaluation_gives_each_trial_the_same_outcome_in_any_batch() {
     // In turn, the trials of one batch that share a key would see each other's plays; with
     // the history frozen no play enters it, so the trials must not depend on their batch.
-    let g = game(2, CAMERA);
-    let mut c = Config::default();
-    c.learn.transitions = 3000;
-    c.learn.envs = 4;
-    c.abap.history = 400;
-    c.eval.trials = 24;
-    c.eval.horizon = 40;
-    let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    let (g, mut c, t) = small_run(24);
     let stats: Vec<_> = [1, 5, 24]
         .into_iter()
         .map(|batch| {
             c.eval.batch = batch;
-            evaluate(
-                &c,
-                &g,
-                &Team::All(Method::Caql),
-                &t.theta,
-                &t.history,
-                t.transitions,
-                &Device::Cpu,
-                &mut |_, _| {},
-            )
-            .unwrap()
+            judge(&c, &g, &Team::All(Method::Caql), &t)
         })
         .collect();
     for s in &stats[1..] {
