@@ -283,6 +283,19 @@ fn bucket(p: f32) -> usize {
 #[derive(Debug, Clone, Default)]
 struct Postings([Vec<(u32, f32)>; BUCKETS]);
 
+impl Postings {
+    fn len(&self) -> usize {
+        self.0.iter().map(Vec::len).sum()
+    }
+}
+
+/// About what measuring one play in full costs, in postings walked: the walk stops early
+/// when the light plays left to measure cost less than the lists left to walk.
+const MEASURE_COST: usize = 8;
+
+/// Lists shorter than this are walked without asking whether the light plays are fewer.
+const LIGHT_AFTER: usize = 64;
+
 /// (|p| bits, key hash, !time, !seq, slot): non-negative floats order as their bits, and plays
 /// of one key and norm in `Near`'s order.
 type NormKey = (u64, u64, u64, u64, u32);
@@ -306,35 +319,61 @@ struct Apart<'a> {
     history: &'a History,
     touched: &'a [bool],
     m: usize,
-    /// Where the walk goes on after a jump.
-    from: Option<NormKey>,
+    /// The plays left, up to `end`; started again past a run after a jump.
+    range: std::collections::btree_set::Range<'a, NormKey>,
+    end: NormKey,
     key: Option<(u64, u64)>,
     taken: usize,
+}
+
+impl<'a> Apart<'a> {
+    /// The plays of `|p|` at most `limit`.
+    fn new(history: &'a History, touched: &'a [bool], m: usize, limit: f64) -> Apart<'a> {
+        let end = (
+            limit.max(0.0).to_bits(),
+            u64::MAX,
+            u64::MAX,
+            u64::MAX,
+            u32::MAX,
+        );
+        Apart {
+            history,
+            touched,
+            m,
+            range: history.by_norm.range(..=end),
+            end,
+            key: None,
+            taken: 0,
+        }
+    }
 }
 
 impl Iterator for Apart<'_> {
     type Item = u32;
     fn next(&mut self) -> Option<u32> {
-        use std::ops::Bound::{Excluded, Unbounded};
-        'jump: loop {
-            let lower = self.from.map_or(Unbounded, Excluded);
-            for e in self.history.by_norm.range((lower, Unbounded)) {
-                let key = Some((e.0, e.1));
-                if key == self.key && self.taken == self.m && !self.history.mixed {
-                    self.from = Some((e.0, e.1, u64::MAX, u64::MAX, u32::MAX));
-                    continue 'jump;
+        use std::ops::Bound::{Excluded, Included};
+        loop {
+            let e = self.range.next()?;
+            let key = Some((e.0, e.1));
+            if key == self.key && self.taken == self.m && !self.history.mixed {
+                let past = (e.0, e.1, u64::MAX, u64::MAX, u32::MAX);
+                if past >= self.end {
+                    return None;
                 }
-                self.from = Some(*e);
-                if self.touched[e.4 as usize] {
-                    continue;
-                }
-                if key != self.key {
-                    (self.key, self.taken) = (key, 0);
-                }
-                self.taken += 1;
-                return Some(e.4);
+                self.range = self
+                    .history
+                    .by_norm
+                    .range((Excluded(past), Included(self.end)));
+                continue;
             }
-            return None;
+            if self.touched[e.4 as usize] {
+                continue;
+            }
+            if key != self.key {
+                (self.key, self.taken) = (key, 0);
+            }
+            self.taken += 1;
+            return Some(e.4);
         }
     }
 }
@@ -534,18 +573,49 @@ impl History {
             0 => f64::INFINITY,
             _ => self.seed_bound(q.idx[order[0]], q.p[order[0]], qn, m, w),
         };
+        // Any m plays are at most `|q| + |p|` away: the m lightest bound the answer too, and
+        // for a query far from every play met (the lightest are broad beliefs) that is tight.
+        if let Some(e) = self.by_norm.iter().nth(m - 1) {
+            upper = upper.min(qn + f64::from_bits(e.0));
+        }
+        // Each state's lists, and the postings of the states from j on (`left`), looked up
+        // once the walk goes past its first state (most queries stop there).
+        let mut lists = [None; KEY_LEN];
+        let mut left = [0usize; KEY_LEN + 1];
         let mut walked_all = true;
+        // Set when the walk stops early because the plays not met that could still be near
+        // are few and light: the largest `|p|` such a play can have.
+        let mut light = None;
         let mut recheck = upper / 2.0;
         for (j, &i) in order[..len].iter().enumerate() {
             if lacking > upper + MARGIN {
                 walked_all = false;
                 break;
             }
-            let (x, qx) = (q.idx[i], q.p[i]);
+            if j == 1 {
+                for k in (1..len).rev() {
+                    lists[k] = self.postings.get(&q.idx[order[k]]);
+                    left[k] = left[k + 1] + lists[k].map_or(0, Postings::len);
+                }
+            }
+            if j > 0 && left[j] >= LIGHT_AFTER {
+                let limit = self.light_limit(lacking, rest, upper);
+                let cap = left[j] / MEASURE_COST;
+                if Apart::new(self, &w.touched, m, limit).take(cap + 1).count() <= cap {
+                    (walked_all, light) = (false, Some(limit));
+                    break;
+                }
+            }
+            let qx = q.p[i];
             let own = self.metric.term(qx, 0.0);
             rest = after[j + 1];
             lacking += own;
-            let Some(lists) = self.postings.get(&x) else {
+            let found = if j == 0 {
+                self.postings.get(&q.idx[i])
+            } else {
+                lists[j]
+            };
+            let Some(lists) = found else {
                 continue;
             };
             // A play whose probability at x is more than `reach` from the query's has a term
@@ -608,21 +678,30 @@ impl History {
                 w.cand.push((near, slot));
             }
         }
+        // The light plays not met, measured in full: no other play left unmet can be near.
+        if let Some(limit) = light {
+            // Plays of one key come in a run (`Apart`): measured once.
+            let mut run = (u64::MAX, u64::MAX, 0.0);
+            for slot in Apart::new(self, &w.touched, m, limit) {
+                let s = slot as usize;
+                let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
+                if (n, h) != (run.0, run.1) || self.mixed {
+                    run = (n, h, qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s));
+                }
+                let near = run.2;
+                if near <= upper + MARGIN {
+                    w.cand.push((near, slot));
+                }
+            }
+        }
         for (x, _) in q.entries() {
             w.dense[x as usize] = 0.0;
         }
         // Plays that share no state with q are at exactly |q| + |p|: taken in increasing |p|,
         // at least m of them while fewer than m plays were met.
         if walked_all {
-            let mut apart = Apart {
-                history: self,
-                touched: &w.touched,
-                m,
-                from: None,
-                key: None,
-                taken: 0,
-            }
-            .map(|slot| (qn + self.norms[slot as usize], slot));
+            let mut apart = Apart::new(self, &w.touched, m, f64::INFINITY)
+                .map(|slot| (qn + self.norms[slot as usize], slot));
             let before = w.cand.len();
             w.cand.extend(apart.by_ref().take(m));
             if w.cand.len() > before {
@@ -680,6 +759,22 @@ impl History {
             o += self.metric.shared(dense[k.idx[i] as usize], k.p[i]);
         }
         o
+    }
+
+    /// The largest `|p|` of a play that is not met in the lists walked yet is within `upper`.
+    /// Such a play lacks every state walked (a play in a bucket left unwalked is beyond
+    /// `upper` by that state alone), so its distance is `lacking` plus its distance from the
+    /// query's states not walked (terms `rest`), which is at least the gap between their
+    /// norms (the reverse triangle inequality: `(sqrt|p| - sqrt rest)^2` for L2, `||p| - rest|`
+    /// for L1).
+    fn light_limit(&self, lacking: f64, rest: f64, upper: f64) -> f64 {
+        let room = (upper + MARGIN - lacking).max(0.0);
+        let limit = match self.metric {
+            Metric::L2 => (rest.sqrt() + room.sqrt()).powi(2),
+            Metric::L1 => rest + room,
+        };
+        // The norms are sums of terms: allow for their rounding.
+        limit * (1.0 + 1e-9) + 1e-12
     }
 
     /// A first bound on the m-th nearest distance, before any list is walked, from the

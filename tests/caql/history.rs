@@ -205,3 +205,56 @@ fn a_key_is_the_largest_entries_ties_to_the_lower_state() {
         assert_eq!(BeliefKey::top(&idx, &p), want, "idx {idx:?} p {p:?}");
     }
 }
+
+#[test]
+fn a_query_far_from_every_play_is_answered_from_the_light_plays() {
+    // Concentrated plays whose tails spread over states 0..120, broad (light) plays, some of
+    // them many copies of one key, and queries concentrated where no play is, with tails on
+    // the busy states: the walk stops after the first list and measures the light plays, which
+    // may share states with the query.
+    let mut rng = Stream::new(23, 0);
+    let tail = |rng: &mut Stream, pairs: &mut Vec<(u32, f32)>, len: usize, p: f32| {
+        while pairs.len() < len {
+            let x = rng.below(120) as u32;
+            if !pairs.iter().any(|e| e.0 == x) {
+                pairs.push((x, p * (1.0 + rng.uniform() as f32)));
+            }
+        }
+    };
+    let initial = BeliefKey::from_pairs((0..16).map(|x| (x, 1.0 / 4000.0)));
+    for metric in [Metric::L2, Metric::L1] {
+        let mut h = History::new(2500, metric);
+        for t in 0..5000u64 {
+            let key = match rng.below(10) {
+                0..=2 => initial,
+                3 => {
+                    let (mut pairs, p) = (Vec::new(), 0.01 + 0.03 * rng.uniform() as f32);
+                    tail(&mut rng, &mut pairs, 16, p);
+                    BeliefKey::from_pairs(pairs)
+                }
+                _ => {
+                    let mut pairs = vec![(200 + rng.below(300) as u32, 0.97)];
+                    tail(&mut rng, &mut pairs, 16, 0.002);
+                    BeliefKey::from_pairs(pairs)
+                }
+            };
+            h.push(Play {
+                key,
+                action: 0,
+                time: rng.below(400) as u64,
+            });
+            if t % 41 == 0 || t > 4950 {
+                let mut pairs = vec![(1000 + rng.below(50) as u32, 0.96)];
+                tail(&mut rng, &mut pairs, 16, 0.002);
+                let q = BeliefKey::from_pairs(pairs);
+                for m in [1, 12, 40] {
+                    assert_eq!(
+                        h.nearest(&q, m),
+                        h.nearest_scan(&q, m),
+                        "{metric:?} t {t} m {m}"
+                    );
+                }
+            }
+        }
+    }
+}
