@@ -17,6 +17,7 @@
 
 use std::collections::{BTreeSet, HashMap};
 use std::hash::{BuildHasherDefault, Hasher};
+use std::sync::OnceLock;
 
 pub const KEY_LEN: usize = 16;
 
@@ -293,6 +294,10 @@ impl Postings {
 /// when the light plays left to measure cost less than the lists left to walk.
 const MEASURE_COST: usize = 8;
 
+/// Buckets around the query's own holding fewer postings than this are walked without first
+/// tightening the bound on what the own bucket found.
+const REFRESH_AFTER: usize = 128;
+
 /// Lists shorter than this are walked without asking whether the light plays are fewer.
 const LIGHT_AFTER: usize = 64;
 
@@ -399,6 +404,10 @@ pub struct History {
     hashes: Vec<u64>,
     /// Whether two different keys of one norm and hash have ever been held.
     mixed: bool,
+    /// `|p|` of the plays in norm order, at most m of each key (as `Apart` takes them), for m
+    /// the first query's: how many light plays a query would measure, found by bisection.
+    /// Made by the first query after the plays change.
+    light: OnceLock<(usize, Vec<f64>)>,
     /// One more than the largest joint state any key has held.
     states: usize,
 }
@@ -418,6 +427,7 @@ impl History {
             by_norm: BTreeSet::new(),
             hashes: Vec::new(),
             mixed: false,
+            light: OnceLock::new(),
             states: 0,
         }
     }
@@ -501,6 +511,7 @@ impl History {
     pub fn push(&mut self, play: Play) {
         assert!(play.key.len > 0, "a play's key is never empty");
         self.pushed += 1;
+        self.light = OnceLock::new();
         if self.plays.len() < self.capacity {
             self.plays.push(play);
             self.seqs.push(self.pushed);
@@ -600,8 +611,7 @@ impl History {
             }
             if j > 0 && left[j] >= LIGHT_AFTER {
                 let limit = self.light_limit(lacking, rest, upper);
-                let cap = left[j] / MEASURE_COST;
-                if Apart::new(self, &w.touched, m, limit).take(cap + 1).count() <= cap {
+                if self.light_count(m, limit, &w.touched) <= left[j] / MEASURE_COST {
                     (walked_all, light) = (false, Some(limit));
                     break;
                 }
@@ -622,32 +632,34 @@ impl History {
             // there alone beyond the m-th distance (with the margin), so it is not in the
             // answer: its bucket is left unwalked. Such a play may still be met at another
             // state; whatever its bounds say there, its measured distance keeps it out.
-            let reach = match self.metric {
+            let reach = |upper: f64| match self.metric {
                 Metric::L2 => (upper + MARGIN).sqrt(),
                 Metric::L1 => upper + MARGIN,
             };
-            let (lo, hi) = (qx as f64 - reach, qx as f64 + reach);
-            for (b, list) in lists.0.iter().enumerate() {
-                // Bucket b holds probabilities in [b, b + 1) / BUCKETS, widened for the
-                // rounding of `bucket`.
+            // Bucket b holds probabilities in [b, b + 1) / BUCKETS, widened for the rounding
+            // of `bucket`.
+            let within = |b: usize, reach: f64| {
                 let (from, to) = (b as f64 / BUCKETS as f64, (b + 1) as f64 / BUCKETS as f64);
-                if to + 1e-6 < lo || from - 1e-6 > hi {
-                    continue;
+                to + 1e-6 >= qx as f64 - reach && from - 1e-6 <= qx as f64 + reach
+            };
+            // The query's own bucket first: the plays there are the likeliest to be near, and
+            // where many postings lie in the buckets around it, the bound they give may leave
+            // those unwalked.
+            let home = bucket(qx);
+            self.walk(&lists.0[home], qx, w);
+            let r = reach(upper);
+            let around: usize = (0..BUCKETS)
+                .filter(|&b| b != home && within(b, r))
+                .map(|b| lists.0[b].len())
+                .sum();
+            if around >= REFRESH_AFTER && w.list.len() >= m {
+                upper = upper.min(self.upper_bound(qn, m, w));
+            }
+            let r = reach(upper);
+            for (b, list) in lists.0.iter().enumerate() {
+                if b != home && within(b, r) {
+                    self.walk(list, qx, w);
                 }
-                // A play's first meeting is recorded without a branch: whether it was met
-                // before is a coin toss that a predicted branch loses about half the time.
-                let mut len = w.list.len();
-                w.list.resize(len + list.len(), 0);
-                for &(slot, px) in list {
-                    let s = slot as usize;
-                    w.list[len] = slot;
-                    len += !w.touched[s] as usize;
-                    w.touched[s] = true;
-                    let a = &mut w.acc[s];
-                    a.0 += self.metric.shared(qx, px);
-                    a.1 += self.metric.term(px, 0.0);
-                }
-                w.list.truncate(len);
             }
             // The bound costs a pass over the plays met, so it is sought again only once
             // `lacking` has come halfway to it: a query whose nearest plays are far walks all
@@ -749,6 +761,25 @@ impl History {
         best
     }
 
+    /// Adds one bucket's postings (state probability `qx` in the query) to the plays met.
+    #[inline]
+    fn walk(&self, list: &[(u32, f32)], qx: f32, w: &mut Scratch) {
+        // A play's first meeting is recorded without a branch: whether it was met before is a
+        // coin toss that a predicted branch loses about half the time.
+        let mut len = w.list.len();
+        w.list.resize(len + list.len(), 0);
+        for &(slot, px) in list {
+            let s = slot as usize;
+            w.list[len] = slot;
+            len += !w.touched[s] as usize;
+            w.touched[s] = true;
+            let a = &mut w.acc[s];
+            a.0 += self.metric.shared(qx, px);
+            a.1 += self.metric.term(px, 0.0);
+        }
+        w.list.truncate(len);
+    }
+
     /// What the states a play shares with the query (spread in `dense`) take off `|q| + |p|`,
     /// halved: `d = |q| + |p| - 2 overlap`, up to rounding.
     #[inline]
@@ -759,6 +790,31 @@ impl History {
             o += self.metric.shared(dense[k.idx[i] as usize], k.p[i]);
         }
         o
+    }
+
+    /// How many plays of `|p|` at most `limit` `Apart` would take (met or not, unless m is not
+    /// the one `light` was made for).
+    fn light_count(&self, m: usize, limit: f64, touched: &[bool]) -> usize {
+        let (built_for, norms) = self.light.get_or_init(|| {
+            let mut norms = Vec::with_capacity(self.plays.len());
+            let (mut run, mut taken) = (None, 0);
+            for e in &self.by_norm {
+                let key = Some((e.0, e.1));
+                if key != run {
+                    (run, taken) = (key, 0);
+                }
+                if taken < m || self.mixed {
+                    norms.push(f64::from_bits(e.0));
+                    taken += 1;
+                }
+            }
+            (m, norms)
+        });
+        if *built_for == m {
+            norms.partition_point(|&n| n <= limit)
+        } else {
+            Apart::new(self, touched, m, limit).count()
+        }
     }
 
     /// The largest `|p|` of a play that is not met in the lists walked yet is within `upper`.
