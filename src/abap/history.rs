@@ -678,11 +678,11 @@ impl History {
             let near = if !walked_all {
                 // The play's terms off the walked states, by subtraction: allow for its
                 // rounding, which the bound would otherwise take for certainty.
+                // Its lower bound is its value: the final pass measures in full every play
+                // whose value is within the m-th distance found, and reading the key here as
+                // well would read most of them twice.
                 let others = (self.norms[s] - held).max(0.0) + 1e-14 * self.norms[s];
-                if known - 2.0 * self.metric.overlap_bound(rest, others) > upper + MARGIN {
-                    continue;
-                }
-                qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)
+                known - 2.0 * self.metric.overlap_bound(rest, others)
             } else {
                 known
             };
@@ -732,7 +732,8 @@ impl History {
             w.touched[slot as usize] = false;
             w.acc[slot as usize] = (0.0, 0.0);
         }
-        // The nearest by these values bound the answer; everything within is measured in full.
+        // Each value is a play's distance or a lower bound on it: the m smallest are measured
+        // first, then every other whose value is within the m-th distance found.
         let mut best = Vec::with_capacity(m + 1);
         if w.cand.len() > m {
             w.cand
