@@ -298,6 +298,10 @@ const MEASURE_COST: usize = 8;
 /// tightening the bound on what the own bucket found.
 const REFRESH_AFTER: usize = 128;
 
+/// A lower bound on a play's distance within this fraction of the answer's bound of the
+/// play's known value is taken as the play's value; a looser one is replaced by the exact one.
+const LOOSE: f64 = 0.5;
+
 /// Lists shorter than this are walked without asking whether the light plays are fewer.
 const LIGHT_AFTER: usize = 64;
 
@@ -678,11 +682,19 @@ impl History {
             let near = if !walked_all {
                 // The play's terms off the walked states, by subtraction: allow for its
                 // rounding, which the bound would otherwise take for certainty.
-                // Its lower bound is its value: the final pass measures in full every play
-                // whose value is within the m-th distance found, and reading the key here as
-                // well would read most of them twice.
+                // A tight lower bound is its value: the final pass measures in full every
+                // play whose value is within the m-th distance found, and reading its key
+                // here as well would read it twice. A loose one would send too many there.
                 let others = (self.norms[s] - held).max(0.0) + 1e-14 * self.norms[s];
-                known - 2.0 * self.metric.overlap_bound(rest, others)
+                let lower = known - 2.0 * self.metric.overlap_bound(rest, others);
+                if lower > upper + MARGIN {
+                    continue;
+                }
+                if known - lower <= LOOSE * upper {
+                    lower
+                } else {
+                    qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)
+                }
             } else {
                 known
             };
