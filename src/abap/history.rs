@@ -292,7 +292,7 @@ impl Postings {
 
 /// About what measuring one play in full costs, in postings walked: the walk stops early
 /// when the light plays left to measure cost less than the lists left to walk.
-const MEASURE_COST: usize = 8;
+const MEASURE_COST: usize = 16;
 
 /// Buckets around the query's own holding fewer postings than this are walked without first
 /// tightening the bound on what the own bucket found.
