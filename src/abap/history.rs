@@ -546,7 +546,9 @@ impl History {
     /// terms away. The walk stops once that sum exceeds the m-th smallest distance a play met can
     /// have at most (`|q| + |p| - 2 s` so far), which for a concentrated belief is after a few
     /// lists. Then a bound on what the lists not walked could still add (`Metric::overlap_bound`)
-    /// leaves the few plays that can enter the answer; only those are read and measured.
+    /// leaves the few plays that can enter the answer; only those are read and measured. Where
+    /// the plays not met that could still be near are few and light (`light_limit`), the walk
+    /// stops sooner and measures those instead.
     pub fn nearest_in(&self, q: &BeliefKey, m: usize, w: &mut Scratch) -> Vec<Near> {
         let n = self.plays.len();
         if m == 0 || n == 0 {
@@ -809,19 +811,9 @@ impl History {
     /// the one `light` was made for).
     fn light_count(&self, m: usize, limit: f64, touched: &[bool]) -> usize {
         let (built_for, norms) = self.light.get_or_init(|| {
-            let mut norms = Vec::with_capacity(self.plays.len());
-            let (mut run, mut taken) = (None, 0);
-            for e in &self.by_norm {
-                let key = Some((e.0, e.1));
-                if key != run {
-                    (run, taken) = (key, 0);
-                }
-                if taken < m || self.mixed {
-                    norms.push(f64::from_bits(e.0));
-                    taken += 1;
-                }
-            }
-            (m, norms)
+            let none_met = vec![false; self.plays.len()];
+            let taken = Apart::new(self, &none_met, m, f64::INFINITY);
+            (m, taken.map(|s| self.norms[s as usize]).collect())
         });
         if *built_for == m {
             norms.partition_point(|&n| n <= limit)
