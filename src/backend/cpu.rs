@@ -102,11 +102,14 @@ impl CpuBackend {
         } else {
             0.0
         };
-        let lists: Vec<&[(u32, f32)]> = (0..g.robots)
-            .map(|i| self.predecessors(y[i], g.action_of(u, i)))
-            .collect();
-        let lens: Vec<usize> = lists.iter().map(|l| l.len()).collect();
-        for_each_choice(&lens, |k| {
+        // On the stack: this runs for every candidate state of every environment.
+        let mut lists: [&[(u32, f32)]; MAX_ROBOTS] = [&[]; MAX_ROBOTS];
+        let mut lens = [0usize; MAX_ROBOTS];
+        for i in 0..g.robots {
+            lists[i] = self.predecessors(y[i], g.action_of(u, i));
+            lens[i] = lists[i].len();
+        }
+        for_each_choice(&lens[..g.robots], |k| {
             let mut x = [0usize; MAX_ROBOTS];
             let mut p = 1.0f32;
             for i in 0..g.robots {
