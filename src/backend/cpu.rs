@@ -109,18 +109,20 @@ impl CpuBackend {
             lists[i] = self.predecessors(y[i], g.action_of(u, i));
             lens[i] = lists[i].len();
         }
+        // The belief is looked up first: most predecessors lie outside its support, and the
+        // lookup is cheaper than the collision test it spares.
         for_each_choice(&lens[..g.robots], |k| {
             let mut x = [0usize; MAX_ROBOTS];
-            let mut p = 1.0f32;
             for i in 0..g.robots {
                 x[i] = lists[i][k[i]].0 as usize;
-                p *= lists[i][k[i]].1;
             }
-            if g.valid(&x) && !g.collides(&x, u) {
-                let bx = b.get(g.encode(&x), &self.init);
-                if bx != 0.0 {
-                    sum += p * bx;
+            let bx = b.get(g.encode(&x), &self.init);
+            if bx != 0.0 && g.valid(&x) && !g.collides(&x, u) {
+                let mut p = 1.0f32;
+                for i in 0..g.robots {
+                    p *= lists[i][k[i]].1;
                 }
+                sum += p * bx;
             }
         });
         sum
