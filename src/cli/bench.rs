@@ -3,23 +3,22 @@
 //! prints the bytes each belief + Q step moves and what fraction of a copy loop's bandwidth,
 //! measured in the same run, that is (on the GPU: a device-side buffer copy).
 
+use super::step_rates::{BeliefQ, TrainStep};
 use super::{Session, bar, device, game_of};
 use anyhow::Result;
-use caql::abap::history::{BeliefKey, History};
 use caql::backend::device::Device;
 use caql::backend::gpu::{self, Gpu, harness};
-use caql::backend::{Backend, UpdateForm, mask_words};
-use caql::config::{Config, Method, Team};
+use caql::config::{Config, Method};
 use caql::error::Error;
 use caql::kernels::layout::{KEY_LEN, KeyEntry, Params, Tables};
-use caql::learn::run::{Envs, Phases};
 use caql::model::team::TeamGame;
-use caql::rng::Stream;
 use rayon::prelude::*;
 use serde_json::{Value, json};
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::Instant;
+
+/// Rounds of the alternating step measurements, each a third of `--seconds`.
+const ROUNDS: usize = 3;
 
 /// The largest E a bench measures: one step of more would outlast any `--seconds`.
 pub const MAX_ENVS: usize = 65_536;
@@ -78,165 +77,6 @@ fn gpu_copy_bandwidth(g: &Gpu) -> f64 {
         best = best.max(2.0 * bytes as f64 / t.elapsed().as_secs_f64());
     }
     best
-}
-
-/// The true team: states, and the observations and actions each step feeds the backend.
-struct Sim {
-    game: Arc<TeamGame>,
-    xs: Vec<usize>,
-    rng: Stream,
-    actions: Vec<u32>,
-    obs: Vec<u32>,
-    skip: Vec<bool>,
-}
-
-impl Sim {
-    fn new(game: Arc<TeamGame>, e: usize) -> Sim {
-        Sim {
-            xs: vec![game.start_state(); e],
-            rng: Stream::new(7, 0),
-            actions: vec![0; e],
-            obs: vec![0; e * game.robots],
-            skip: vec![false; e],
-            game,
-        }
-    }
-    fn step(&mut self) -> Vec<usize> {
-        let g = &*self.game;
-        let mut goals = Vec::new();
-        for e in 0..self.xs.len() {
-            let u = self.rng.below(g.joint_actions);
-            let (y, _, _, goal) = g.step(self.xs[e], u, &mut self.rng);
-            self.actions[e] = u as u32;
-            self.skip[e] = goal;
-            self.xs[e] = if goal { g.start_state() } else { y };
-            if goal {
-                goals.push(e);
-            } else {
-                let t = g.decode(y);
-                for i in 0..g.robots {
-                    self.obs[e * g.robots + i] = g.observe_robot(t[i], &mut self.rng) as u32;
-                }
-            }
-        }
-        goals
-    }
-}
-
-/// Seconds per step of each phase of `backend`, over at least `seconds` of measured time.
-fn phases(backend: &mut dyn Backend, game: &Arc<TeamGame>, seconds: f64) -> (Value, f64, f64) {
-    let e = backend.envs();
-    let na = game.joint_actions;
-    let mut sim = Sim::new(game.clone(), e);
-    let mut q = vec![0.0f32; e * na];
-    let mut q_next = vec![0.0f32; e * na];
-    let mut mask = vec![0u32; e * mask_words(na)];
-    let mut keys = vec![BeliefKey::default(); e];
-    let coeff = vec![1e-3f32; e];
-    let target = vec![0.0f32; e];
-    // The default step size, which counts each entry's visits.
-    let step = Config::default().step_size(0);
-    let (mut filter, mut observe, mut key, mut learn, mut steps) = (0.0, 0.0, 0.0, 0.0, 0u64);
-    // Warm up: beliefs leave the initial one, which is diffuse.
-    let clock = Instant::now();
-    for _ in 0..3 {
-        sim.step();
-        backend.filter(&sim.actions, &sim.obs, &sim.skip, None);
-        if clock.elapsed().as_secs_f64() > seconds / 10.0 {
-            break;
-        }
-    }
-    while filter + observe < seconds || steps < 1 {
-        let goals = sim.step();
-        let t = Instant::now();
-        backend.filter(&sim.actions, &sim.obs, &sim.skip, Some(&mut q_next));
-        let t1 = Instant::now();
-        backend.observe(0.5, &mut q, &mut mask, None);
-        let t2 = Instant::now();
-        backend.observe(0.5, &mut q, &mut mask, Some(&mut keys));
-        let t3 = Instant::now();
-        backend.learn(
-            UpdateForm::SemiGradient,
-            step,
-            &sim.actions,
-            &coeff,
-            &target,
-        );
-        backend.reset(&goals);
-        let _ = backend.theta().len();
-        let t4 = Instant::now();
-        filter += (t1 - t).as_secs_f64();
-        observe += (t2 - t1).as_secs_f64();
-        key += ((t3 - t2).as_secs_f64() - (t2 - t1).as_secs_f64()).max(1e-9);
-        learn += (t4 - t3).as_secs_f64();
-        steps += 1;
-        if steps > 5000 {
-            break;
-        }
-    }
-    let nnz: f64 = (0..e.min(64))
-        .map(|i| backend.belief(i).len() as f64)
-        .sum::<f64>()
-        / e.min(64) as f64;
-    let s = steps as f64;
-    let rate = |secs: f64| e as f64 * s / secs.max(1e-12);
-    (
-        json!({
-            "filter_and_q_next": rate(filter),
-            "q_and_virtual_game": rate(observe),
-            "keys": rate(key),
-            "learn_with_theta_readback": rate(learn),
-        }),
-        rate(filter + observe),
-        nnz,
-    )
-}
-
-/// The full training step of `method` (CAQL's ABAP over a history filled by a warm-up):
-/// env-steps per second of the whole step, the env-steps measured, and the seconds it spent
-/// in each phase.
-fn train_step(
-    device: &Device,
-    game: &Arc<TeamGame>,
-    e: usize,
-    seconds: f64,
-    method: Method,
-) -> Result<(f64, f64, Phases)> {
-    let mut cfg = Config::default();
-    cfg.learn.method = method;
-    let team = Team::All(method);
-    cfg.learn.envs = e;
-    let mut envs = Envs::new(game.clone(), device.backend(game, e)?, 1, 0);
-    let mut history = History::new(cfg.history_capacity(), cfg.abap.metric);
-    let done = vec![false; e];
-    let mut rewards = vec![0.0; e];
-    // Warm up until the environments have left their common start (episodes of different
-    // lengths desynchronise them, as in a long run) and the history is full: 200 steps or the
-    // steps that fill it, whichever is more, cut at the measured time again.
-    let warm = (cfg.history_capacity().div_ceil(e) as u64).max(200);
-    let warm_until = Instant::now();
-    let mut t = 0u64;
-    let mut step = |envs: &mut Envs| {
-        envs.step(&cfg, &team, &mut history, t, true, 0.5, &done, &mut rewards)?;
-        t += e as u64;
-        Ok::<(), caql::error::Error>(())
-    };
-    for i in 0..warm {
-        step(&mut envs)?;
-        if i >= 2 && warm_until.elapsed().as_secs_f64() > seconds {
-            break;
-        }
-    }
-    let before = envs.phases;
-    let start = Instant::now();
-    let mut steps = 0u64;
-    while start.elapsed().as_secs_f64() < seconds || steps < 1 {
-        step(&mut envs)?;
-        steps += 1;
-    }
-    let n = (steps * e as u64) as f64;
-    let phases = envs.phases.since(&before);
-    Ok((n / start.elapsed().as_secs_f64(), n, phases))
 }
 
 /// Each kernel alone on the device: env-steps per second of one dispatch over E environments.
@@ -447,9 +287,37 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                         "skipped": format!("two dense beliefs per environment need {dense} bytes, over memory_limit_bytes")}));
                     continue;
                 }
-                let mut backend = dev.backend(&game, e)?;
-                let (phase, belief_q, nnz) = phases(backend.as_mut(), &game, a.seconds);
-                drop(backend);
+                // In alternating rounds where the three fit in memory at once, so that the
+                // machine's drift between minutes reaches the three alike.
+                let together = match dev {
+                    Device::Gpu(_) => 3 * dense <= cfg.memory_limit_bytes as u128,
+                    Device::Cpu => true,
+                };
+                let ((phase, belief_q, nnz), (train, n, steps), (no_coord, _, _)) = if together {
+                    let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, a.seconds);
+                    let mut c = TrainStep::new(dev, &game, e, a.seconds, Method::Caql)?;
+                    let mut nc = TrainStep::new(dev, &game, e, a.seconds, Method::NoCoord)?;
+                    let share = a.seconds / ROUNDS as f64;
+                    for _ in 0..ROUNDS {
+                        b.run(share);
+                        c.run(share)?;
+                        nc.run(share)?;
+                    }
+                    (b.report(), c.report(), nc.report())
+                } else {
+                    // One at a time, each dropped before the next is made.
+                    let b = {
+                        let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, a.seconds);
+                        b.run(a.seconds);
+                        b.report()
+                    };
+                    let train = |method| -> Result<_> {
+                        let mut t = TrainStep::new(dev, &game, e, a.seconds, method)?;
+                        t.run(a.seconds)?;
+                        Ok(t.report())
+                    };
+                    (b, train(Method::Caql)?, train(Method::NoCoord)?)
+                };
                 // Bytes one environment's belief + Q step must move at least.
                 let bytes_per_env = match dev {
                     // Dense: predict reads and writes, normalise reads and writes, Q reads.
@@ -458,7 +326,6 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Cpu => nnz * 8.0 * 2.0 + nnz * (8.0 + na as f64 * 4.0),
                 };
                 let achieved = belief_q * bytes_per_env;
-                let (train, n, steps) = train_step(dev, &game, e, a.seconds, Method::Caql)?;
                 // Env-steps per second of each phase alone.
                 let share = |x: f64| if x > 0.0 { n / x } else { 0.0 };
                 let abap = share(steps.search);
@@ -467,7 +334,6 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "dynamics": share(steps.dynamics), "filter": share(steps.filter),
                     "learn": share(steps.learn), "resets": share(steps.resets),
                 });
-                let (no_coord, _, _) = train_step(dev, &game, e, a.seconds, Method::NoCoord)?;
                 let kernels = match dev {
                     Device::Gpu(g) => kernel_rates(g, &game, e),
                     Device::Cpu => Value::Null,

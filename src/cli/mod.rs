@@ -15,6 +15,7 @@ mod search;
 mod session;
 mod show;
 mod simulate;
+mod step_rates;
 mod sweep;
 mod teams;
 mod trace;
