@@ -40,6 +40,27 @@ pub struct CpuBackend {
     visits: Vec<f32>,
 }
 
+/// A belief's support hashed to 256 bits: a joint state whose bit is clear is not in it, so
+/// most predecessors are turned away without a search of the support.
+struct Held([u64; 4]);
+
+impl Held {
+    fn of(b: &SparseBelief) -> Held {
+        if b.initial {
+            return Held([u64::MAX; 4]);
+        }
+        let mut bits = [0u64; 4];
+        for &x in &b.idx {
+            bits[(x as usize >> 6) & 3] |= 1 << (x & 63);
+        }
+        Held(bits)
+    }
+    #[inline]
+    fn may_hold(&self, x: usize) -> bool {
+        self.0[(x >> 6) & 3] >> (x & 63) & 1 != 0
+    }
+}
+
 impl CpuBackend {
     pub fn new(game: Arc<TeamGame>, envs: usize) -> CpuBackend {
         let theta = vec![0.0; game.joint_states * game.joint_actions];
@@ -94,8 +115,8 @@ impl CpuBackend {
         &self.pre[self.pre_start[s * 4 + a] as usize..self.pre_start[s * 4 + a + 1] as usize]
     }
 
-    /// `sum_x P(y|x,u) b(x)` for one joint state `y`.
-    fn pull(&self, b: &SparseBelief, y: &Tuple, u: usize) -> f32 {
+    /// `sum_x P(y|x,u) b(x)` for one joint state `y`; `held` is `b`'s support as bits.
+    fn pull(&self, b: &SparseBelief, held: &Held, y: &Tuple, u: usize) -> f32 {
         let g = &*self.game;
         let mut sum = if g.collides(y, u) {
             b.get(g.encode(y), &self.init)
@@ -116,7 +137,11 @@ impl CpuBackend {
             for i in 0..g.robots {
                 x[i] = lists[i][k[i]].0 as usize;
             }
-            let bx = b.get(g.encode(&x), &self.init);
+            let xi = g.encode(&x);
+            if !held.may_hold(xi) {
+                return;
+            }
+            let bx = b.get(xi, &self.init);
             if bx != 0.0 && g.valid(&x) && !g.collides(&x, u) {
                 let mut p = 1.0f32;
                 for i in 0..g.robots {
@@ -165,6 +190,7 @@ impl CpuBackend {
                     .collect()
             })
             .collect();
+        let held = Held::of(b);
         let mut out: Vec<(u32, f32)> = Vec::new();
         let lens: Vec<usize> = cands.iter().map(|c| c.len()).collect();
         for_each_choice(&lens, |k| {
@@ -175,7 +201,7 @@ impl CpuBackend {
                 like *= cands[i][k[i]].1;
             }
             if g.valid(&y) {
-                let pr = self.pull(b, &y, u);
+                let pr = self.pull(b, &held, &y, u);
                 if pr != 0.0 {
                     out.push((g.encode(&y) as u32, like * pr));
                 }
