@@ -78,9 +78,9 @@ pub struct BeliefQ {
     steps: u64,
 }
 
-/// Steps of the belief + Q measurement at most, over all rounds: at small E a step takes
-/// microseconds and the sums would be all overhead.
-const MAX_BELIEF_STEPS: u64 = 5000;
+/// Steps of one call to `BeliefQ::run` at most: at small E a step takes microseconds, and
+/// beyond this the figure no longer moves.
+const MAX_BELIEF_STEPS: u64 = 2000;
 
 impl BeliefQ {
     /// Warms up for at most a tenth of `seconds`: beliefs leave the initial one, which is
@@ -121,7 +121,7 @@ impl BeliefQ {
         let until = self.filter + self.observe + seconds;
         let first = self.steps;
         while (self.filter + self.observe < until || self.steps == first)
-            && self.steps < MAX_BELIEF_STEPS.max(first + 1)
+            && self.steps < first + MAX_BELIEF_STEPS
         {
             let goals = self.sim.step();
             let b = &mut self.backend;
