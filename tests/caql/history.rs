@@ -258,3 +258,63 @@ fn a_query_far_from_every_play_is_answered_from_the_light_plays() {
         }
     }
 }
+
+/// A belief split between two states, like a robot seen at one of two cells: most plays hold
+/// those states only in their tails (some of them broad, so near anything broad), and the
+/// nearest ones may hold one of them in the tail and the other high.
+#[test]
+fn a_split_query_among_plays_holding_its_states_in_their_tails_answers_as_a_scan() {
+    let (a, b) = (7u32, 11u32);
+    for metric in [Metric::L2, Metric::L1] {
+        let mut rng = Stream::new(23, 0);
+        let mut h = History::new(2500, metric);
+        let tail = |rng: &mut Stream| 0.001 + 0.06 * rng.uniform() as f32;
+        for t in 0..3000u64 {
+            let mode = 20 + rng.below(30) as u32;
+            let pairs = match t % 10 {
+                // Both split states in the tail, the mass elsewhere.
+                0..=3 => vec![(a, tail(&mut rng)), (b, tail(&mut rng)), (mode, 0.8)],
+                // Both in the tail of a broad belief, which lies near anything broad.
+                4..=7 => {
+                    let mut v = vec![(a, tail(&mut rng)), (b, tail(&mut rng))];
+                    v.extend((0..10).map(|k| (60 + 3 * k + rng.below(3) as u32, tail(&mut rng))));
+                    v
+                }
+                // One split state in the tail, the other high.
+                8 => vec![
+                    (a, tail(&mut rng)),
+                    (b, 0.3 + 0.5 * rng.uniform() as f32),
+                    (mode, 0.2),
+                ],
+                _ => vec![
+                    (a, 0.3 + 0.5 * rng.uniform() as f32),
+                    (b, tail(&mut rng)),
+                    (mode, 0.2),
+                ],
+            };
+            h.push(Play {
+                key: BeliefKey::from_pairs(pairs),
+                action: rng.below(16) as u32,
+                time: t / 5,
+            });
+        }
+        for i in 0..300 {
+            let (pa, pb) = (
+                0.3 + 0.4 * rng.uniform() as f32,
+                0.25 + 0.3 * rng.uniform() as f32,
+            );
+            let mut pairs = vec![(a, pa), (b, pb)];
+            if i % 2 == 0 {
+                pairs.push((20 + rng.below(30) as u32, 0.05));
+            }
+            let q = BeliefKey::from_pairs(pairs);
+            for m in [1, 12, 40] {
+                assert_eq!(
+                    h.nearest(&q, m),
+                    h.nearest_scan(&q, m),
+                    "metric {metric:?} query {i} m {m}"
+                );
+            }
+        }
+    }
+}
