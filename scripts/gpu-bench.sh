@@ -16,6 +16,9 @@ budget="${GPU_BENCH_BUDGET:-1000000}"
 every="${GPU_BENCH_EVERY:-200000}"
 trials="${GPU_BENCH_TRIALS:-300}"
 limit="${GPU_BENCH_LIMIT:-220}"
+# The default memory limit (8 GiB) would skip E = 65 536, whose two dense beliefs per
+# environment take 20 GB on MIT; a GPU machine has room for that.
+memory="${GPU_BENCH_MEMORY:-42949672960}"
 export NODEVICE_SELECT=1
 cargo build --release --quiet
 tmp="$(mktemp -d)"
@@ -26,7 +29,7 @@ part() {
   local name="$1" rc=0
   shift
   timeout "$limit" ./target/release/caql --quiet --backend gpu bench --scenarios "$scenario" \
-    "$@" --out "$tmp/$name.json" || rc=$?
+    --set "memory_limit_bytes=$memory" "$@" --out "$tmp/$name.json" || rc=$?
   if [ "$rc" -ne 0 ]; then
     echo "{\"failed\": \"exit status $rc within ${limit} s\"}" > "$tmp/$name.json"
     status=1

@@ -256,6 +256,10 @@ pub(crate) enum Cmd {
         /// --envs plays as the queries.
         #[arg(long)]
         history: Option<PathBuf>,
+        /// Override a config key of every measured run, e.g. --set abap.m=24 or, for large E
+        /// on a large GPU, --set memory_limit_bytes=42949672960 (repeatable).
+        #[arg(long = "set")]
+        set: Vec<String>,
     },
 }
 

@@ -30,6 +30,8 @@ pub struct BenchArgs {
     pub out: Option<PathBuf>,
     pub quality: Option<super::quality::QualityArgs>,
     pub history: Option<PathBuf>,
+    /// `--set` overrides of the config every measured run starts from.
+    pub sets: Vec<String>,
 }
 
 /// Bytes per second of a parallel copy of 256 MiB, best of five.
@@ -189,6 +191,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             return Err(Error::invalid("--scenarios", format!("unknown scenario '{s}'")).into());
         }
     }
+    let base = Config::load(None, &a.sets)?;
     let mut devices = vec![];
     match cli.backend.name() {
         "cpu" => devices.push(Device::Cpu),
@@ -232,7 +235,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     .iter()
                     .flat_map(|e| q.seeds.iter().map(move |s| (e, s)))
                 {
-                    let row = super::quality::time_to_quality(dev, s, e, seed, q)?;
+                    let row = super::quality::time_to_quality(&base, dev, s, e, seed, q)?;
                     if !cli.quiet && !cli.json {
                         println!(
                             "{:<28} {:<9} E={:<6} seed {:<3} {} (target return {:.3} = {} x QMDP's {:.3}; {} transitions)",
@@ -275,7 +278,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             Device::Gpu(g) => gpu_copy_bandwidth(g),
         };
         for s in &a.scenarios {
-            let mut cfg = Config::default();
+            let mut cfg = base.clone();
             cfg.game.scenario = s.clone();
             let game = game_of(&cfg)?;
             let (j, na) = (game.joint_states, game.joint_actions);
@@ -294,9 +297,9 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Cpu => true,
                 };
                 let ((phase, belief_q, nnz), (train, n, steps), (no_coord, _, _)) = if together {
-                    let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, a.seconds);
-                    let mut c = TrainStep::new(dev, &game, e, a.seconds, Method::Caql)?;
-                    let mut nc = TrainStep::new(dev, &game, e, a.seconds, Method::NoCoord)?;
+                    let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, &cfg, a.seconds);
+                    let mut c = TrainStep::new(dev, &game, &cfg, e, a.seconds, Method::Caql)?;
+                    let mut nc = TrainStep::new(dev, &game, &cfg, e, a.seconds, Method::NoCoord)?;
                     let share = a.seconds / ROUNDS as f64;
                     for _ in 0..ROUNDS {
                         b.run(share);
@@ -307,12 +310,12 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 } else {
                     // One at a time, each dropped before the next is made.
                     let b = {
-                        let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, a.seconds);
+                        let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, &cfg, a.seconds);
                         b.run(a.seconds);
                         b.report()
                     };
                     let train = |method| -> Result<_> {
-                        let mut t = TrainStep::new(dev, &game, e, a.seconds, method)?;
+                        let mut t = TrainStep::new(dev, &game, &cfg, e, a.seconds, method)?;
                         t.run(a.seconds)?;
                         Ok(t.report())
                     };

@@ -279,6 +279,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             quality_trials,
             quality_seeds,
             history,
+            set,
         } => bench::bench(
             cli,
             &bench::BenchArgs {
@@ -294,6 +295,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                     seeds: quality_seeds.clone(),
                 }),
                 history: history.clone(),
+                sets: set.clone(),
             },
         ),
     }

@@ -25,13 +25,14 @@ pub struct QualityArgs {
 
 /// One row: seconds of training to the target, or null when the budget ran out first.
 pub fn time_to_quality(
+    base: &Config,
     dev: &Device,
     scenario: &str,
     e: usize,
     seed: u64,
     q: &QualityArgs,
 ) -> Result<Value> {
-    let mut cfg = Config::default();
+    let mut cfg = base.clone();
     cfg.game.scenario = scenario.into();
     cfg.learn.envs = e;
     cfg.learn.seed = seed;

@@ -6,7 +6,7 @@
 
 use caql::abap::history::{BeliefKey, History};
 use caql::backend::device::Device;
-use caql::backend::{Backend, UpdateForm, mask_words};
+use caql::backend::{Backend, StepSize, UpdateForm, mask_words};
 use caql::config::{Config, Method, Team};
 use caql::learn::run::{Envs, Phases};
 use caql::model::team::TeamGame;
@@ -70,6 +70,8 @@ pub struct BeliefQ {
     keys: Vec<BeliefKey>,
     coeff: Vec<f32>,
     target: Vec<f32>,
+    /// The config's step size at the start (by default one that counts each entry's visits).
+    step: StepSize,
     /// Seconds in: filter, Q and virtual game, keys, update; and the steps measured.
     filter: f64,
     observe: f64,
@@ -85,7 +87,12 @@ const MAX_BELIEF_STEPS: u64 = 2000;
 impl BeliefQ {
     /// Warms up for at most a tenth of `seconds`: beliefs leave the initial one, which is
     /// diffuse.
-    pub fn new(mut backend: Box<dyn Backend>, game: &Arc<TeamGame>, seconds: f64) -> BeliefQ {
+    pub fn new(
+        mut backend: Box<dyn Backend>,
+        game: &Arc<TeamGame>,
+        cfg: &Config,
+        seconds: f64,
+    ) -> BeliefQ {
         let e = backend.envs();
         let na = game.joint_actions;
         let mut sim = Sim::new(game.clone(), e);
@@ -105,6 +112,7 @@ impl BeliefQ {
             mask: vec![0; e * mask_words(na)],
             keys: vec![BeliefKey::default(); e],
             coeff: vec![1e-3; e],
+            step: cfg.step_size(0),
             target: vec![0.0; e],
             filter: 0.0,
             observe: 0.0,
@@ -116,8 +124,7 @@ impl BeliefQ {
 
     /// Measures until the belief + Q step has taken `seconds` more (at least one step).
     pub fn run(&mut self, seconds: f64) {
-        // The default step size, which counts each entry's visits.
-        let step = Config::default().step_size(0);
+        let step = self.step;
         let until = self.filter + self.observe + seconds;
         let first = self.steps;
         while (self.filter + self.observe < until || self.steps == first)
@@ -200,11 +207,12 @@ impl TrainStep {
     pub fn new(
         device: &Device,
         game: &Arc<TeamGame>,
+        base: &Config,
         e: usize,
         seconds: f64,
         method: Method,
     ) -> caql::error::Result<TrainStep> {
-        let mut cfg = Config::default();
+        let mut cfg = base.clone();
         cfg.learn.method = method;
         cfg.learn.envs = e;
         let envs = Envs::new(game.clone(), device.backend(game, e)?, 1, 0);

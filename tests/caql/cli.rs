@@ -508,6 +508,29 @@ fn writes_touch_only_their_target() {
     let (code, _, err) = bench(&target);
     assert_eq!(code, 0, "{err}");
     assert!(std::fs::read_to_string(&target).unwrap().contains("rows"));
+    // A bad override of the measured runs' config is refused before anything is measured.
+    let refused = dir.join("refused.json");
+    for (set, key) in [("abap.m=0", "abap.m"), ("learn.nope=1", "learn.nope")] {
+        let (code, _, err) = caql(&[
+            "--quiet",
+            "--backend",
+            "cpu",
+            "bench",
+            "--scenarios",
+            "isr",
+            "--envs",
+            "1",
+            "--seconds",
+            "0.01",
+            "--set",
+            set,
+            "-o",
+            refused.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains(key) && err.lines().count() == 1, "{err}");
+        assert!(!refused.exists());
+    }
     let (code, _, err) = bench(&folder);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("afolder") && !err.contains(".tmp"), "{err}");
