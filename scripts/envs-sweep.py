@@ -6,8 +6,9 @@
 
 Trains one run folder per (E, seed) under --out, evaluates each with the paper's protocol and
 writes `<out>/envs.json`: per run the train wall time, the CPU seconds it used, and the
-evaluation. Run folders that already hold an evaluation are kept, so a stopped sweep goes on
-where it stopped. Extra `--set` pairs go to every training run.
+evaluation, for every run folder under --out (earlier invocations' too). Run folders that
+already hold an evaluation are kept, so a stopped sweep goes on where it stopped. Extra
+`--set` pairs go to every training run.
 """
 import argparse
 import json
@@ -94,6 +95,16 @@ def main():
             runs.append(entry)
             print(f"E={e} seed={s}: return {stats['mean_return']:.3f}, success "
                   f"{100 * stats['success']:.2f}%, train {info['wall_s']:.0f} s", flush=True)
+    # Runs of earlier invocations into the same folder stay in the summary.
+    named = {(r["envs"], r["seed"]) for r in runs}
+    for name in sorted(os.listdir(a.out)):
+        record = os.path.join(a.out, name, "sweep.json")
+        if os.path.isfile(record):
+            with open(record) as f:
+                entry = json.load(f)
+            if (entry.get("envs"), entry.get("seed")) not in named:
+                runs.append(entry)
+    runs.sort(key=lambda r: (r["envs"], r["seed"]))
     with open(summary_path, "w") as f:
         json.dump({"command": " ".join(sys.argv), "runs": runs}, f, indent=1)
 
