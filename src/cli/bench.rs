@@ -192,6 +192,13 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         }
     }
     let base = Config::load(None, &a.sets)?;
+    if a.history.is_some() && !a.sets.is_empty() {
+        return Err(Error::invalid(
+            "--set",
+            "does not apply to --history, which searches with the saved run's own config",
+        )
+        .into());
+    }
     let mut devices = vec![];
     match cli.backend.name() {
         "cpu" => devices.push(Device::Cpu),

@@ -489,8 +489,8 @@ fn writes_touch_only_their_target() {
         "sweep with a bad --set wrote {}",
         sweep_out.display()
     );
-    let bench = |out: &std::path::Path| {
-        caql(&[
+    let bench = |out: &std::path::Path, extra: &[&str]| {
+        let mut args = vec![
             "--quiet",
             "--backend",
             "cpu",
@@ -501,37 +501,31 @@ fn writes_touch_only_their_target() {
             "1",
             "--seconds",
             "0.01",
-            "-o",
-            out.to_str().unwrap(),
-        ])
+        ];
+        args.extend_from_slice(extra);
+        args.extend(["-o", out.to_str().unwrap()]);
+        caql(&args)
     };
-    let (code, _, err) = bench(&target);
+    let (code, _, err) = bench(&target, &[]);
     assert_eq!(code, 0, "{err}");
     assert!(std::fs::read_to_string(&target).unwrap().contains("rows"));
     // A bad override of the measured runs' config is refused before anything is measured.
     let refused = dir.join("refused.json");
     for (set, key) in [("abap.m=0", "abap.m"), ("learn.nope=1", "learn.nope")] {
-        let (code, _, err) = caql(&[
-            "--quiet",
-            "--backend",
-            "cpu",
-            "bench",
-            "--scenarios",
-            "isr",
-            "--envs",
-            "1",
-            "--seconds",
-            "0.01",
-            "--set",
-            set,
-            "-o",
-            refused.to_str().unwrap(),
-        ]);
+        let (code, _, err) = bench(&refused, &["--set", set]);
         assert_eq!(code, 2, "{err}");
         assert!(err.contains(key) && err.lines().count() == 1, "{err}");
         assert!(!refused.exists());
     }
-    let (code, _, err) = bench(&folder);
+    // --history searches with the saved run's config, so an override there would be ignored.
+    let (code, _, err) = bench(
+        &refused,
+        &["--history", dir.to_str().unwrap(), "--set", "abap.m=24"],
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--set") && err.contains("--history"), "{err}");
+    assert!(!refused.exists());
+    let (code, _, err) = bench(&folder, &[]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("afolder") && !err.contains(".tmp"), "{err}");
     assert_eq!(
