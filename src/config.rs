@@ -3,7 +3,7 @@
 //! value is range-checked before any work starts.
 
 use crate::abap::bap::Uninformed;
-use crate::abap::history::Metric;
+use crate::abap::history::{MAX_CAPACITY, Metric};
 use crate::error::{Error, Result};
 use crate::model::team::SensingKind;
 use serde::{Deserialize, Serialize};
@@ -536,8 +536,11 @@ impl Config {
         if l.log_every == 0 {
             return bad("learn.log_every", "must be at least 1".into());
         }
-        if self.abap.history == 0 {
-            return bad("abap.history", "must be at least 1".into());
+        if self.abap.history == 0 || self.abap.history > MAX_CAPACITY {
+            return bad(
+                "abap.history",
+                format!("must be from 1 to {MAX_CAPACITY} plays"),
+            );
         }
         if self.abap.m == 0 {
             return bad("abap.m", "must be at least 1".into());

@@ -279,7 +279,16 @@ fn bucket(p: f32) -> usize {
     ((p * BUCKETS as f32) as usize).min(BUCKETS - 1)
 }
 
-/// One state's postings, (slot, probability), split by `bucket`: a query walks only the
+/// Bits of a posting's first word that hold the play's slot; the four above them hold the
+/// entry's place in the play's key, so that removing a posting finds the one moved into its
+/// place without reading that play's key (a cache miss per entry, 16 per play).
+const SLOT_BITS: u32 = 28;
+const SLOT_MASK: u32 = (1 << SLOT_BITS) - 1;
+
+/// The most plays a history holds (`SLOT_BITS`).
+pub const MAX_CAPACITY: usize = 1 << SLOT_BITS;
+
+/// One state's postings, (slot and entry, probability), split by `bucket`: a query walks only the
 /// buckets whose probabilities could bring a play within the m-th distance at that state.
 #[derive(Debug, Clone, Default)]
 struct Postings([Vec<(u32, f32)>; BUCKETS]);
@@ -417,9 +426,10 @@ pub struct History {
 }
 
 impl History {
+    /// At most `MAX_CAPACITY` plays (configs and checkpoints are checked against it).
     pub fn new(capacity: usize, metric: Metric) -> History {
         History {
-            capacity: capacity.max(1),
+            capacity: capacity.clamp(1, MAX_CAPACITY),
             metric,
             plays: Vec::new(),
             seqs: Vec::new(),
@@ -490,7 +500,7 @@ impl History {
             self.states = self.states.max(x as usize + 1);
             let list = &mut self.postings.entry(x).or_default().0[bucket(p)];
             self.pos[s][j] = list.len() as u32;
-            list.push((slot, p));
+            list.push((slot | (j as u32) << SLOT_BITS, p));
         }
     }
 
@@ -503,11 +513,8 @@ impl History {
             let at = self.pos[s][j] as usize;
             list.swap_remove(at);
             if let Some(&(moved, _)) = list.get(at) {
-                let mk = &self.plays[moved as usize].key;
-                let jm = mk.idx[..mk.len as usize]
-                    .binary_search(&x)
-                    .expect("posting matches its key");
-                self.pos[moved as usize][jm] = at as u32;
+                let jm = (moved >> SLOT_BITS) as usize;
+                self.pos[(moved & SLOT_MASK) as usize][jm] = at as u32;
             }
         }
     }
@@ -783,7 +790,8 @@ impl History {
         // coin toss that a predicted branch loses about half the time.
         let mut len = w.list.len();
         w.list.resize(len + list.len(), 0);
-        for &(slot, px) in list {
+        for &(entry, px) in list {
+            let slot = entry & SLOT_MASK;
             let s = slot as usize;
             w.list[len] = slot;
             len += !w.touched[s] as usize;
@@ -864,8 +872,8 @@ impl History {
             }
             let list = &lists.0[b as usize];
             let take = list.len().min(want - w.values.len());
-            w.values.extend(list[..take].iter().map(|&(slot, px)| {
-                qn + self.norms[slot as usize] - 2.0 * self.metric.shared(qx, px)
+            w.values.extend(list[..take].iter().map(|&(entry, px)| {
+                qn + self.norms[(entry & SLOT_MASK) as usize] - 2.0 * self.metric.shared(qx, px)
             }));
             if w.values.len() == want {
                 break;

@@ -9,7 +9,7 @@
 
 pub mod state;
 
-use crate::abap::history::{BeliefKey, History, KEY_LEN, Metric, Play};
+use crate::abap::history::{BeliefKey, History, KEY_LEN, MAX_CAPACITY, Metric, Play};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -230,6 +230,12 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
         && let Some(i) = v.iter().position(|n| !(n.is_finite() && *n >= 0.0))
     {
         return Err(bad(format!("visit count {i} is {}", v[i])));
+    }
+    if header.history_capacity > MAX_CAPACITY {
+        return Err(bad(format!(
+            "a history of capacity {} is over the most, {MAX_CAPACITY}",
+            header.history_capacity
+        )));
     }
     if header.history_capacity == 0 || header.plays > header.history_capacity {
         return Err(bad(format!(

@@ -342,6 +342,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 let train_phases = json!({
                     "observe": share(steps.observe), "search": abap, "choose": share(steps.choose),
                     "dynamics": share(steps.dynamics), "filter": share(steps.filter),
+                    "history_insert": share(steps.insert),
                     "learn": share(steps.learn), "resets": share(steps.resets),
                 });
                 let kernels = match dev {

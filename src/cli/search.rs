@@ -52,7 +52,22 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
                 .map_init(Scratch::default, |w, q| history.nearest_in(q, m, w).len())
                 .sum()
         });
+        // The newest plays entering the history as training pushes them (one at a time, the
+        // oldest evicted once full): serial in training, beside the filter. Pushed once before
+        // the clock starts, so that the lists have grown as they have in training.
+        let mut h = before.clone();
+        let newest = &plays[cut..];
+        newest.iter().for_each(|p| h.push(*p));
+        let start = Instant::now();
+        let mut pushed = 0usize;
+        while pushed == 0 || start.elapsed().as_secs_f64() < seconds {
+            newest.iter().for_each(|p| h.push(*p));
+            pushed += newest.len();
+        }
+        let spent = start.elapsed().as_secs_f64();
+        std::hint::black_box(h.len());
         rows.push(json!({
+            "inserts_per_s": pushed as f64 / spent.max(1e-12),
             "plays": history.len(),
             "capacity": history.capacity(),
             "m": m,
@@ -80,7 +95,7 @@ fn timed(seconds: f64, mut f: impl FnMut() -> usize) -> f64 {
 /// One row as a line.
 pub fn describe(row: &Value) -> String {
     format!(
-        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread, {:.0} on {}",
+        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread, {:.0} on {}; {:.0} plays/s entering the history",
         row["plays"],
         row["m"],
         row["newest"],
@@ -88,5 +103,6 @@ pub fn describe(row: &Value) -> String {
         row["queries_per_s_one_thread"].as_f64().unwrap_or(0.0),
         row["queries_per_s_all_threads"].as_f64().unwrap_or(0.0),
         row["threads"],
+        row["inserts_per_s"].as_f64().unwrap_or(0.0),
     )
 }

@@ -27,6 +27,9 @@ pub struct Phases {
     /// The belief filter (and the next beliefs' Q-values when learning), with the plays
     /// entering the history beside it.
     pub filter: f64,
+    /// The plays entering the history: serial, and beside the filter, so inside `filter`'s
+    /// time rather than added to it (it takes a core from the filter while it runs).
+    pub insert: f64,
     /// The theta update.
     pub learn: f64,
     /// The episodes' ends and resets.
@@ -42,6 +45,7 @@ impl Phases {
             choose: self.choose - before.choose,
             dynamics: self.dynamics - before.dynamics,
             filter: self.filter - before.filter,
+            insert: self.insert - before.insert,
             learn: self.learn - before.learn,
             resets: self.resets - before.resets,
         }
@@ -508,7 +512,7 @@ impl Envs {
         // The plays enter the history beside the filter: the insertions are serial, and the
         // two share nothing, so neither result depends on the other.
         let (keys, actions) = (&self.keys, &self.actions);
-        let (report, ()) = rayon::join(
+        let (report, inserting) = rayon::join(
             || {
                 self.backend.filter(
                     actions,
@@ -518,6 +522,7 @@ impl Envs {
                 )
             },
             || {
+                let clock = std::time::Instant::now();
                 if record_plays {
                     for e in (0..e_count).filter(|&e| !done[e]) {
                         history.push(Play {
@@ -527,8 +532,10 @@ impl Envs {
                         });
                     }
                 }
+                clock.elapsed().as_secs_f64()
             },
         );
+        self.phases.insert += inserting;
         totals.fallbacks = report.fallbacks as u64;
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));

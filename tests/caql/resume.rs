@@ -424,6 +424,9 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
     };
     let mut absurd_t = header.clone();
     absurd_t.transitions = u64::MAX;
+    // Over the most a history can index (`MAX_CAPACITY`): refused before any play is read.
+    let mut huge_history = header.clone();
+    huge_history.history_capacity = caql::abap::history::MAX_CAPACITY + 1;
     let mut far_state = header.clone();
     far_state.resume.as_mut().unwrap().states[0] = g.joint_states;
     let mut bad_key = tr.history.clone();
@@ -454,6 +457,10 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
         (
             "absurd t",
             decode(&absurd_t, &theta, visits.as_deref(), &tr.history),
+        ),
+        (
+            "history over the most",
+            decode(&huge_history, &theta, visits.as_deref(), &tr.history),
         ),
         (
             "state out of range",
