@@ -265,6 +265,8 @@ pub struct Scratch {
     acc: Vec<(f64, f64)>,
     /// The query as a dense vector over joint states (zero elsewhere).
     dense: Vec<f32>,
+    /// Plays to measure in full, gathered first so that their keys are fetched together.
+    measure: Vec<u32>,
 }
 
 /// Buckets of one state's posting list, by the probability the key gives the state.
@@ -683,6 +685,7 @@ impl History {
             }
         }
         w.cand.clear();
+        w.measure.clear();
         // The plays met that the states not walked could still bring within `upper`.
         for &slot in &w.list {
             let s = slot as usize;
@@ -699,14 +702,21 @@ impl History {
                 if lower > upper + MARGIN {
                     continue;
                 }
-                if known - lower <= LOOSE * upper {
-                    lower
-                } else {
-                    qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)
+                if known - lower > LOOSE * upper {
+                    w.measure.push(slot);
+                    continue;
                 }
+                lower
             } else {
                 known
             };
+            if near <= upper + MARGIN {
+                w.cand.push((near, slot));
+            }
+        }
+        w.measure.iter().for_each(|&s| self.prefetch(s));
+        for &slot in &w.measure {
+            let near = qn + self.norms[slot as usize] - 2.0 * self.overlap(&w.dense, slot as usize);
             if near <= upper + MARGIN {
                 w.cand.push((near, slot));
             }
@@ -715,7 +725,10 @@ impl History {
         if let Some(limit) = light {
             // Plays of one key come in a run (`Apart`): measured once.
             let mut run = (u64::MAX, u64::MAX, 0.0);
-            for slot in Apart::new(self, &w.touched, m, limit) {
+            w.measure.clear();
+            w.measure.extend(Apart::new(self, &w.touched, m, limit));
+            w.measure.iter().for_each(|&s| self.prefetch(s));
+            for &slot in &w.measure {
                 let s = slot as usize;
                 let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
                 if (n, h) != (run.0, run.1) || self.mixed {
@@ -763,6 +776,7 @@ impl History {
         // Plays with one key are common early in learning (every environment at the start sees
         // the same); they have one distance, so a small cache keyed by `near` measures it once.
         let mut seen = [(u32::MAX, 0.0f64); 64];
+        w.cand.iter().take(m).for_each(|&(_, s)| self.prefetch(s));
         for i in 0..w.cand.len() {
             let (near, slot) = w.cand[i];
             if near > bound(&best, m) + MARGIN {
@@ -801,6 +815,23 @@ impl History {
             a.1 += self.metric.term(px, 0.0);
         }
         w.list.truncate(len);
+    }
+
+    /// Asks the cache for a play's key ahead of its reading: the keys a query measures lie
+    /// scattered over the history, and fetched one after another each is a wait on memory.
+    /// A hint only: no result depends on it.
+    #[inline]
+    fn prefetch(&self, slot: u32) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let at = (&self.plays[slot as usize].key as *const BeliefKey).cast::<i8>();
+            for line in 0..3 {
+                // SAFETY: SSE is part of every x86_64 target, and a prefetch neither reads
+                // into the program nor faults, whatever the address.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(at.wrapping_add(64 * line)) };
+            }
+        }
     }
 
     /// What the states a play shares with the query (spread in `dense`) take off `|q| + |p|`,
@@ -897,6 +928,7 @@ impl History {
         );
         w.cand
             .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
+        w.cand[..m].iter().for_each(|&(_, s)| self.prefetch(s));
         w.cand[..m]
             .iter()
             .map(|&(_, s)| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
