@@ -7,6 +7,7 @@
 //! update is applied in environment order, so results do not depend on the number of threads.
 
 use crate::abap::history::BeliefKey;
+use crate::backend::summed;
 use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::belief::sparse::{Initial, SparseBelief};
 use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
@@ -19,9 +20,10 @@ use std::sync::Arc;
 struct Batch {
     sum: Vec<f32>,
     weight: Vec<f32>,
-    /// Per range of joint states, the entries its task touched (kept to save an allocation
-    /// per step).
-    touched: Vec<Vec<u32>>,
+    /// Per range of joint states, its task's work space (kept to save allocations per step).
+    ranges: Vec<summed::Scratch>,
+    /// Per joint action, the environments on the initial belief that update it.
+    initial_by_action: Vec<Vec<u32>>,
 }
 
 pub struct CpuBackend {
@@ -397,13 +399,19 @@ impl Backend for CpuBackend {
             self.batch.sum = vec![0.0; self.theta.len()];
             self.batch.weight = vec![0.0; self.theta.len()];
         }
-        // The joint states are cut into ranges, one task each. Entry k = x * na + a lies in one
-        // range, whose task takes the environments in order, so every entry sees the same
-        // additions in the same order as in one pass: the result does not depend on the cut or
-        // the number of threads. (A reset environment's initial belief spans nearly every
-        // joint state, which makes this the largest serial part of a step at large E.)
+        // The joint states are cut into ranges, one task each (`summed`). An entry lies in one
+        // range, whose task takes the environments in order, so the result does not depend on
+        // the cut or the number of threads.
         let states = self.game.joint_states;
         let per = states.div_ceil(2 * rayon::current_num_threads()).max(1);
+        let by_action = &mut self.batch.initial_by_action;
+        by_action.resize_with(na, Vec::new);
+        by_action.iter_mut().for_each(Vec::clear);
+        for (e, b) in self.prev.iter().enumerate() {
+            if b.initial && coeff[e] != 0.0 {
+                by_action[actions[e] as usize].push(e as u32);
+            }
+        }
         let mut parts = Vec::new();
         let (mut theta, mut sum, mut weight) = (
             &mut self.theta[..],
@@ -412,9 +420,9 @@ impl Backend for CpuBackend {
         );
         let mut visits = &mut self.visits[..];
         self.batch
-            .touched
-            .resize_with(states.div_ceil(per), Vec::new);
-        let mut touched = self.batch.touched.iter_mut();
+            .ranges
+            .resize_with(states.div_ceil(per), Default::default);
+        let mut scratch = self.batch.ranges.iter_mut();
         let mut lo = 0;
         while lo < states {
             let hi = (lo + per).min(states);
@@ -424,61 +432,31 @@ impl Backend for CpuBackend {
             let (w, w_rest) = std::mem::take(&mut weight).split_at_mut(n);
             let (v, v_rest) = std::mem::take(&mut visits).split_at_mut(if counted { n } else { 0 });
             (theta, sum, weight, visits) = (t_rest, s_rest, w_rest, v_rest);
-            let list = touched.next().expect("one list per range");
-            parts.push((lo, hi, t, s, w, v, list));
+            let range = summed::Range {
+                lo,
+                hi,
+                theta: t,
+                sum: s,
+                weight: w,
+                visits: v,
+            };
+            parts.push((range, scratch.next().expect("one work space per range")));
             lo = hi;
         }
-        let (prev, init) = (&self.prev, &self.init);
-        let soft = form == UpdateForm::SoftAggregation;
+        let step = summed::Step {
+            prev: &self.prev,
+            init: &self.init,
+            actions,
+            coeff,
+            target,
+            step,
+            form,
+            na,
+            initial_by_action: &self.batch.initial_by_action,
+        };
         parts
             .into_par_iter()
-            .for_each(|(lo, hi, theta, sum, weight, visits, touched)| {
-                // The step size of entry k for this environment's update, its count first
-                // raised. Entries reached only through the initial belief share their count bit
-                // for bit, and the step is a function of the count, so the last `powf` is kept.
-                let mut last = (f32::NAN.to_bits(), 1.0f32);
-                for (e, b) in prev.iter().enumerate() {
-                    if coeff[e] == 0.0 {
-                        continue;
-                    }
-                    let a = actions[e] as usize;
-                    let (idx, p): (&[u32], Option<&[f32]>) = if b.initial {
-                        (&init.support, None)
-                    } else {
-                        (&b.idx, Some(&b.p))
-                    };
-                    let from = idx.partition_point(|&x| (x as usize) < lo);
-                    let to = idx.partition_point(|&x| (x as usize) < hi);
-                    for i in from..to {
-                        let (x, p) = (idx[i] as usize, p.map_or(init.p, |p| p[i]));
-                        let k = (x - lo) * na + a;
-                        let alpha = if counted {
-                            visits[k] += p;
-                            let n = visits[k].to_bits();
-                            if n != last.0 {
-                                last = (n, step.alpha(visits[k]));
-                            }
-                            last.1
-                        } else {
-                            step.alpha(0.0)
-                        };
-                        let w = alpha * p;
-                        let c = if soft { target[e] - theta[k] } else { coeff[e] };
-                        if weight[k] == 0.0 {
-                            touched.push(k as u32);
-                        }
-                        sum[k] += w * c;
-                        weight[k] += w;
-                    }
-                }
-                for &k in touched.iter() {
-                    let k = k as usize;
-                    theta[k] += sum[k] / weight[k].max(1.0);
-                    sum[k] = 0.0;
-                    weight[k] = 0.0;
-                }
-                touched.clear();
-            });
+            .for_each(|(range, w)| summed::update_range(&step, range, w));
     }
 
     fn visits(&mut self) -> Vec<f32> {

@@ -14,6 +14,7 @@
 pub mod cpu;
 pub mod device;
 pub mod gpu;
+mod summed;
 
 use crate::abap::history::BeliefKey;
 use crate::belief::sparse::SparseBelief;

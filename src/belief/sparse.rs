@@ -53,6 +53,10 @@ impl Initial {
             key,
         }
     }
+    /// Whether joint state `x` is in the support.
+    pub(crate) fn holds(&self, x: usize) -> bool {
+        self.mask[x]
+    }
     fn prob(&self, x: usize) -> f32 {
         if self.mask[x] { self.p } else { 0.0 }
     }

@@ -417,3 +417,116 @@ fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
         "at once: the empty history only"
     );
 }
+
+/// The CPU backend's summed update equals one pass over the environments, entry by entry in
+/// environment order, bit for bit: with few environments on the initial belief (one pass) and
+/// with many (the initial beliefs' additions reused per count), for both forms and both step
+/// sizes, over two updates so that counts differ between entries.
+#[test]
+fn the_cpu_summed_update_is_one_pass_bit_for_bit() {
+    use caql::belief::sparse::{Initial, SparseBelief};
+    let g = game(2, CAMERA);
+    let (na, j) = (g.joint_actions, g.joint_states);
+    let init = Initial::new(&g);
+    let p0 = 1.0 / init.support.len() as f32;
+    let e = 300;
+    let steps = [
+        StepSize::Visits {
+            alpha0: 0.5,
+            scale: 10.0,
+            power: 0.6,
+        },
+        StepSize::Schedule { alpha: 0.05 },
+    ];
+    for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
+        for step in steps {
+            for initial_share in [0.01, 0.5] {
+                let mut rng = Stream::new(11, 0);
+                let mut cpu = CpuBackend::new(g.clone(), e);
+                let theta0: Vec<f32> = (0..j * na).map(|k| (k % 13) as f32 * 0.25).collect();
+                cpu.set_theta(&theta0);
+                let (mut theta, mut visits) = (theta0.clone(), vec![0.0f32; j * na]);
+                for round in 0..2 {
+                    let beliefs: Vec<SparseBelief> = (0..e)
+                        .map(|_| {
+                            if rng.uniform() < initial_share {
+                                return SparseBelief {
+                                    initial: true,
+                                    ..Default::default()
+                                };
+                            }
+                            // A few states near a random one, so that entries are shared.
+                            let x = rng.below(j - 8);
+                            let idx: Vec<u32> = (0..4).map(|i| (x + 2 * i) as u32).collect();
+                            let w: Vec<f32> = (0..4).map(|_| 0.1 + rng.uniform() as f32).collect();
+                            let total: f32 = w.iter().sum();
+                            SparseBelief {
+                                initial: false,
+                                idx,
+                                p: w.iter().map(|v| v / total).collect(),
+                            }
+                        })
+                        .collect();
+                    let actions: Vec<u32> = (0..e).map(|_| rng.below(na) as u32).collect();
+                    let coeff: Vec<f32> = (0..e)
+                        .map(|i| {
+                            if i % 17 == 0 {
+                                0.0
+                            } else {
+                                rng.uniform() as f32 - 0.5
+                            }
+                        })
+                        .collect();
+                    let target: Vec<f32> = (0..e).map(|_| rng.uniform() as f32).collect();
+                    cpu.set_beliefs(beliefs.clone());
+                    cpu.learn(form, step, &actions, &coeff, &target);
+                    // The reference: one pass, environments in order.
+                    let counted = matches!(step, StepSize::Visits { .. });
+                    let (mut sum, mut weight) = (vec![0.0f32; j * na], vec![0.0f32; j * na]);
+                    for (i, b) in beliefs.iter().enumerate() {
+                        if coeff[i] == 0.0 {
+                            continue;
+                        }
+                        let entries: Vec<(u32, f32)> = if b.initial {
+                            init.support.iter().map(|&x| (x, p0)).collect()
+                        } else {
+                            b.idx.iter().copied().zip(b.p.iter().copied()).collect()
+                        };
+                        for (x, p) in entries {
+                            let k = x as usize * na + actions[i] as usize;
+                            let alpha = if counted {
+                                visits[k] += p;
+                                step.alpha(visits[k])
+                            } else {
+                                step.alpha(0.0)
+                            };
+                            let w = alpha * p;
+                            let c = match form {
+                                UpdateForm::SemiGradient => coeff[i],
+                                UpdateForm::SoftAggregation => target[i] - theta[k],
+                            };
+                            sum[k] += w * c;
+                            weight[k] += w;
+                        }
+                    }
+                    for k in 0..j * na {
+                        if weight[k] != 0.0 {
+                            theta[k] += sum[k] / weight[k].max(1.0);
+                        }
+                    }
+                    let got = cpu.theta();
+                    let what = format!("{form:?} {step:?} share {initial_share} round {round}");
+                    let differ = (0..j * na).find(|&k| got[k].to_bits() != theta[k].to_bits());
+                    assert_eq!(differ, None, "{what}: theta differs");
+                    if counted {
+                        let v = cpu.visits();
+                        assert!(
+                            (0..j * na).all(|k| v[k].to_bits() == visits[k].to_bits()),
+                            "{what}: counts differ"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
