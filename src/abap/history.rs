@@ -189,6 +189,21 @@ impl Metric {
     }
 }
 
+/// Asks the cache for the line holding `at`: a hint only, no result depends on it (nothing
+/// on targets other than x86-64).
+#[inline]
+fn prefetch<T>(at: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: SSE is part of every x86_64 target, and a prefetch neither reads into the
+        // program nor faults, whatever the address.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(at.cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = at;
+}
+
 /// Hashes a joint state for the posting lists: one multiply, since a query looks up 16 of them
 /// and the keys are small integers, not input an adversary picks.
 #[derive(Debug, Default, Clone, Copy)]
@@ -807,6 +822,7 @@ impl History {
         for &(entry, px) in list {
             let slot = entry & SLOT_MASK;
             let s = slot as usize;
+            prefetch(&self.norms[s]);
             w.list[len] = slot;
             len += !w.touched[s] as usize;
             w.touched[s] = true;
@@ -819,18 +835,11 @@ impl History {
 
     /// Asks the cache for a play's key ahead of its reading: the keys a query measures lie
     /// scattered over the history, and fetched one after another each is a wait on memory.
-    /// A hint only: no result depends on it.
     #[inline]
     fn prefetch(&self, slot: u32) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let at = (&self.plays[slot as usize].key as *const BeliefKey).cast::<i8>();
-            for line in 0..3 {
-                // SAFETY: SSE is part of every x86_64 target, and a prefetch neither reads
-                // into the program nor faults, whatever the address.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(at.wrapping_add(64 * line)) };
-            }
+        let at = (&self.plays[slot as usize].key as *const BeliefKey).cast::<u8>();
+        for line in 0..3 {
+            prefetch(at.wrapping_add(64 * line));
         }
     }
 
