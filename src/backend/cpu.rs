@@ -42,6 +42,15 @@ pub struct CpuBackend {
     visits: Vec<f32>,
 }
 
+/// One rayon task's buffers for `filter_one`.
+#[derive(Default)]
+struct FilterScratch {
+    states: Vec<usize>,
+    /// Per robot, the states its observation allows and their likelihoods.
+    cands: [Vec<(usize, f32)>; MAX_ROBOTS],
+    out: Vec<(u32, f32)>,
+}
+
 /// A belief's support hashed to 256 bits: a joint state whose bit is clear is not in it, so
 /// most predecessors are turned away without a search of the support.
 struct Held([u64; 4]);
@@ -181,21 +190,34 @@ impl CpuBackend {
         }
     }
 
-    fn filter_one(&self, b: &SparseBelief, u: usize, z: &[u32]) -> (SparseBelief, bool) {
+    /// One environment's next belief, written into `into`'s buffers (an old belief's, so
+    /// that a step allocates nothing), and whether it fell back to the prediction.
+    fn filter_one(
+        &self,
+        b: &SparseBelief,
+        u: usize,
+        z: &[u32],
+        w: &mut FilterScratch,
+        into: SparseBelief,
+    ) -> (SparseBelief, bool) {
         let g = &*self.game;
-        let cands: Vec<Vec<(usize, f32)>> = (0..g.robots)
-            .map(|i| {
-                g.robot_states_for(z[i] as usize)
-                    .into_iter()
-                    .map(|s| (s, g.robot_likelihood(s, z[i] as usize) as f32))
-                    .filter(|c| c.1 > 0.0)
-                    .collect()
-            })
-            .collect();
+        let mut lens = [0usize; MAX_ROBOTS];
+        for i in 0..g.robots {
+            g.robot_states_into(z[i] as usize, &mut w.states);
+            let c = &mut w.cands[i];
+            c.clear();
+            c.extend(
+                w.states
+                    .iter()
+                    .map(|&s| (s, g.robot_likelihood(s, z[i] as usize) as f32))
+                    .filter(|c| c.1 > 0.0),
+            );
+            lens[i] = c.len();
+        }
         let held = Held::of(b);
-        let mut out: Vec<(u32, f32)> = Vec::new();
-        let lens: Vec<usize> = cands.iter().map(|c| c.len()).collect();
-        for_each_choice(&lens, |k| {
+        let (cands, out) = (&w.cands, &mut w.out);
+        out.clear();
+        for_each_choice(&lens[..g.robots], |k| {
             let mut y = [0usize; MAX_ROBOTS];
             let mut like = 1.0f32;
             for i in 0..g.robots {
@@ -215,11 +237,16 @@ impl CpuBackend {
         }
         out.sort_unstable_by_key(|e| e.0);
         let inv = 1.0 / norm;
+        let (mut idx, mut p) = (into.idx, into.p);
+        idx.clear();
+        p.clear();
+        idx.extend(out.iter().map(|e| e.0));
+        p.extend(out.iter().map(|e| (e.1 as f64 * inv) as f32));
         (
             SparseBelief {
                 initial: false,
-                idx: out.iter().map(|e| e.0).collect(),
-                p: out.iter().map(|e| (e.1 as f64 * inv) as f32).collect(),
+                idx,
+                p,
             },
             false,
         )
@@ -287,28 +314,34 @@ impl CpuBackend {
 
     fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport {
         let n = self.game.robots;
-        let results: Vec<Option<(SparseBelief, bool)>> = (0..self.beliefs.len())
+        // The belief before the last step is no longer needed: its buffers take the next one.
+        let old = std::mem::take(&mut self.prev);
+        let me = &*self;
+        let results: Vec<(SparseBelief, bool)> = old
             .into_par_iter()
-            .map(|e| {
+            .enumerate()
+            .map_init(FilterScratch::default, |w, (e, into)| {
                 if skip[e] {
-                    None
+                    (into, false)
                 } else {
-                    Some(self.filter_one(
-                        &self.beliefs[e],
+                    me.filter_one(
+                        &me.beliefs[e],
                         actions[e] as usize,
                         &obs[e * n..(e + 1) * n],
-                    ))
+                        w,
+                        into,
+                    )
                 }
             })
             .collect();
         let mut report = FilterReport::default();
-        for (e, r) in results.into_iter().enumerate() {
-            match r {
-                Some((b, fell_back)) => {
-                    self.prev[e] = std::mem::replace(&mut self.beliefs[e], b);
-                    report.fallbacks += fell_back as usize;
-                }
-                None => self.prev[e] = self.beliefs[e].clone(),
+        self.prev = Vec::with_capacity(results.len());
+        for (e, (b, fell_back)) in results.into_iter().enumerate() {
+            if skip[e] {
+                self.prev.push(self.beliefs[e].clone());
+            } else {
+                self.prev.push(std::mem::replace(&mut self.beliefs[e], b));
+                report.fallbacks += fell_back as usize;
             }
         }
         report

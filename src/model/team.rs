@@ -364,20 +364,28 @@ impl TeamGame {
 
     /// Robot states that can produce reading `z` (a superset is fine; the likelihood decides).
     pub fn robot_states_for(&self, z: usize) -> Vec<usize> {
+        let mut v = Vec::new();
+        self.robot_states_into(z, &mut v);
+        v
+    }
+
+    /// `robot_states_for` into a buffer the caller keeps (the filter asks per robot, per
+    /// environment and per step).
+    pub fn robot_states_into(&self, z: usize, v: &mut Vec<usize>) {
+        v.clear();
         match self.sensing {
             Sensing::Camera { .. } => {
                 let zc = z / 4;
-                let mut cells = vec![zc];
-                cells.extend(self.neighbours[zc].iter().map(|&n| n as usize));
-                let mut v: Vec<usize> = cells
-                    .iter()
-                    .flat_map(|&c| (0..4).map(move |d| 4 * c + d))
-                    .filter(|&s| self.robot_likelihood(s, z) > 0.0)
-                    .collect();
+                let cells =
+                    std::iter::once(zc).chain(self.neighbours[zc].iter().map(|&n| n as usize));
+                v.extend(
+                    cells
+                        .flat_map(|c| (0..4).map(move |d| 4 * c + d))
+                        .filter(|&s| self.robot_likelihood(s, z) > 0.0),
+                );
                 v.sort_unstable();
-                v
             }
-            Sensing::Onboard => (0..self.s1).collect(),
+            Sensing::Onboard => v.extend(0..self.s1),
         }
     }
 
