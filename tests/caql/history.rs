@@ -1,5 +1,12 @@
 use super::*;
 
+/// The index answers `q` as a full scan does, for a few answer sizes.
+fn answers_as_a_scan(h: &History, q: &BeliefKey, what: std::fmt::Arguments) {
+    for m in [1, 12, 40] {
+        assert_eq!(h.nearest(q, m), h.nearest_scan(q, m), "{what} m {m}");
+    }
+}
+
 fn random_key(rng: &mut Stream, states: u32) -> BeliefKey {
     let len = 1 + rng.below(caql::abap::history::KEY_LEN);
     let mut pairs: Vec<(u32, f32)> = Vec::new();
@@ -26,13 +33,7 @@ fn index_answers_equal_a_full_scan() {
             });
             if t % 97 == 0 || t > 1900 {
                 let q = random_key(&mut rng, 30);
-                for m in [1, 12, 40] {
-                    assert_eq!(
-                        h.nearest(&q, m),
-                        h.nearest_scan(&q, m),
-                        "metric {metric:?} t {t} m {m}"
-                    );
-                }
+                answers_as_a_scan(&h, &q, format_args!("metric {metric:?} t {t}"));
             }
         }
     }
@@ -111,13 +112,7 @@ fn index_answers_equal_a_full_scan_on_concentrated_beliefs() {
                     peaked_key(&mut rng, far, 8),
                 ];
                 for q in &queries {
-                    for m in [1, 12, 40] {
-                        assert_eq!(
-                            h.nearest(q, m),
-                            h.nearest_scan(q, m),
-                            "metric {metric:?} t {t} m {m}"
-                        );
-                    }
+                    answers_as_a_scan(&h, q, format_args!("metric {metric:?} t {t}"));
                 }
             }
         }
@@ -176,14 +171,8 @@ fn many_copies_of_a_key_apart_from_the_query_answer_as_a_scan() {
             if t % 61 == 0 || t > 2950 {
                 let q = BeliefKey::from_pairs([(30 + rng.below(10) as u32, 1.0)]);
                 let near = random_key(&mut rng, 40);
-                for m in [1, 12, 40] {
-                    for q in [&q, &near, &copies[0]] {
-                        assert_eq!(
-                            h.nearest(q, m),
-                            h.nearest_scan(q, m),
-                            "{metric:?} t {t} m {m}"
-                        );
-                    }
+                for q in [&q, &near, &copies[0]] {
+                    answers_as_a_scan(&h, q, format_args!("{metric:?} t {t}"));
                 }
             }
         }
@@ -247,13 +236,7 @@ fn a_query_far_from_every_play_is_answered_from_the_light_plays() {
                 let mut pairs = vec![(1000 + rng.below(50) as u32, 0.96)];
                 tail(&mut rng, &mut pairs, 16, 0.002);
                 let q = BeliefKey::from_pairs(pairs);
-                for m in [1, 12, 40] {
-                    assert_eq!(
-                        h.nearest(&q, m),
-                        h.nearest_scan(&q, m),
-                        "{metric:?} t {t} m {m}"
-                    );
-                }
+                answers_as_a_scan(&h, &q, format_args!("{metric:?} t {t}"));
             }
         }
     }
@@ -308,13 +291,7 @@ fn a_split_query_among_plays_holding_its_states_in_their_tails_answers_as_a_scan
                 pairs.push((20 + rng.below(30) as u32, 0.05));
             }
             let q = BeliefKey::from_pairs(pairs);
-            for m in [1, 12, 40] {
-                assert_eq!(
-                    h.nearest(&q, m),
-                    h.nearest_scan(&q, m),
-                    "metric {metric:?} query {i} m {m}"
-                );
-            }
+            answers_as_a_scan(&h, &q, format_args!("metric {metric:?} query {i}"));
         }
     }
 }
