@@ -729,7 +729,7 @@ impl History {
                 w.cand.push((near, slot));
             }
         }
-        w.measure.iter().for_each(|&s| self.prefetch(s));
+        w.measure.iter().for_each(|&s| self.prefetch_key(s));
         for &slot in &w.measure {
             let near = qn + self.norms[slot as usize] - 2.0 * self.overlap(&w.dense, slot as usize);
             if near <= upper + MARGIN {
@@ -742,7 +742,7 @@ impl History {
             let mut run = (u64::MAX, u64::MAX, 0.0);
             w.measure.clear();
             w.measure.extend(Apart::new(self, &w.touched, m, limit));
-            w.measure.iter().for_each(|&s| self.prefetch(s));
+            w.measure.iter().for_each(|&s| self.prefetch_key(s));
             for &slot in &w.measure {
                 let s = slot as usize;
                 let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
@@ -791,7 +791,10 @@ impl History {
         // Plays with one key are common early in learning (every environment at the start sees
         // the same); they have one distance, so a small cache keyed by `near` measures it once.
         let mut seen = [(u32::MAX, 0.0f64); 64];
-        w.cand.iter().take(m).for_each(|&(_, s)| self.prefetch(s));
+        w.cand
+            .iter()
+            .take(m)
+            .for_each(|&(_, s)| self.prefetch_key(s));
         for i in 0..w.cand.len() {
             let (near, slot) = w.cand[i];
             if near > bound(&best, m) + MARGIN {
@@ -836,7 +839,7 @@ impl History {
     /// Asks the cache for a play's key ahead of its reading: the keys a query measures lie
     /// scattered over the history, and fetched one after another each is a wait on memory.
     #[inline]
-    fn prefetch(&self, slot: u32) {
+    fn prefetch_key(&self, slot: u32) {
         let at = (&self.plays[slot as usize].key as *const BeliefKey).cast::<u8>();
         for line in 0..3 {
             prefetch(at.wrapping_add(64 * line));
@@ -937,7 +940,7 @@ impl History {
         );
         w.cand
             .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
-        w.cand[..m].iter().for_each(|&(_, s)| self.prefetch(s));
+        w.cand[..m].iter().for_each(|&(_, s)| self.prefetch_key(s));
         w.cand[..m]
             .iter()
             .map(|&(_, s)| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))

@@ -437,14 +437,13 @@ impl Backend for CpuBackend {
         // the cut or the number of threads.
         let states = self.game.joint_states;
         let per = states.div_ceil(2 * rayon::current_num_threads()).max(1);
-        let by_action = &mut self.batch.initial_by_action;
-        by_action.resize_with(na, Vec::new);
-        by_action.iter_mut().for_each(Vec::clear);
-        for (e, b) in self.prev.iter().enumerate() {
-            if b.initial && coeff[e] != 0.0 {
-                by_action[actions[e] as usize].push(e as u32);
-            }
-        }
+        summed::initial_by_action(
+            &self.prev,
+            actions,
+            coeff,
+            &mut self.batch.initial_by_action,
+            na,
+        );
         let mut parts = Vec::new();
         let (mut theta, mut sum, mut weight) = (
             &mut self.theta[..],

@@ -92,6 +92,49 @@ impl Alpha {
         }
         self.last.1
     }
+
+    /// One addition of probability `p` and coefficient `c` to an entry: its count raised
+    /// first (when counted), then its sums. Whether the entry's weight was zero before. The
+    /// one pass and the reuse both add through here, so their operations are the same.
+    #[inline]
+    fn add(
+        &mut self,
+        counted: bool,
+        count: &mut f32,
+        sums: (&mut f32, &mut f32),
+        p: f32,
+        c: f32,
+    ) -> bool {
+        let step = if counted {
+            *count += p;
+            self.at(*count)
+        } else {
+            self.step.alpha(0.0)
+        };
+        let wk = step * p;
+        let empty = *sums.1 == 0.0;
+        *sums.0 += wk * c;
+        *sums.1 += wk;
+        empty
+    }
+}
+
+/// Per joint action, the environments on the initial belief that update it, in order
+/// (`Step::initial_by_action`), into buffers kept across steps.
+pub(super) fn initial_by_action(
+    prev: &[SparseBelief],
+    actions: &[u32],
+    coeff: &[f32],
+    out: &mut Vec<Vec<u32>>,
+    na: usize,
+) {
+    out.resize_with(na, Vec::new);
+    out.iter_mut().for_each(Vec::clear);
+    for (e, b) in prev.iter().enumerate() {
+        if b.initial && coeff[e] != 0.0 {
+            out[actions[e] as usize].push(e as u32);
+        }
+    }
 }
 
 /// Adds the step's updates to the entries of `r`.
@@ -115,25 +158,22 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         let from = idx.partition_point(|&x| (x as usize) < lo);
         from..idx.partition_point(|&x| (x as usize) < hi)
     };
+    let mut uncounted = 0.0;
     let mut add = |x: usize, p: f32, e: usize, a: usize, touched: &mut Vec<u32>| {
         let k = (x - lo) * na + a;
-        let step = if counted {
-            visits[k] += p;
-            alpha.at(visits[k])
-        } else {
-            s.step.alpha(0.0)
-        };
-        let wk = step * p;
         let c = if soft {
             s.target[e] - theta[k]
         } else {
             s.coeff[e]
         };
-        if weight[k] == 0.0 {
+        let count = if counted {
+            &mut visits[k]
+        } else {
+            &mut uncounted
+        };
+        if alpha.add(counted, count, (&mut sum[k], &mut weight[k]), p, c) {
             touched.push(k as u32);
         }
-        sum[k] += wk * c;
-        weight[k] += wk;
     };
     let initial: usize = s.initial_by_action.iter().map(Vec::len).sum();
     // With few environments on the initial belief, the marking and the reuse cost more than
@@ -213,21 +253,13 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                 _ => {
                     let (mut count, mut total, mut weight, mut pushes) = (start, 0.0f32, 0.0f32, 0);
                     for &e in envs {
-                        let step = if counted {
-                            count += p;
-                            alpha.at(count)
-                        } else {
-                            s.step.alpha(0.0)
-                        };
-                        let wk = step * p;
                         let c = if soft {
                             s.target[e as usize] - theta[k]
                         } else {
                             s.coeff[e as usize]
                         };
-                        pushes += (weight == 0.0) as u32;
-                        total += wk * c;
-                        weight += wk;
+                        pushes +=
+                            alpha.add(counted, &mut count, (&mut total, &mut weight), p, c) as u32;
                     }
                     let m = Memo {
                         key,

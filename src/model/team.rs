@@ -362,15 +362,8 @@ impl TeamGame {
         }
     }
 
-    /// Robot states that can produce reading `z` (a superset is fine; the likelihood decides).
-    pub fn robot_states_for(&self, z: usize) -> Vec<usize> {
-        let mut v = Vec::new();
-        self.robot_states_into(z, &mut v);
-        v
-    }
-
-    /// `robot_states_for` into a buffer the caller keeps (the filter asks per robot, per
-    /// environment and per step).
+    /// Robot states that can produce reading `z` (a superset is fine; the likelihood decides),
+    /// into a buffer the caller keeps: the filter asks per robot, environment and step.
     pub fn robot_states_into(&self, z: usize, v: &mut Vec<usize>) {
         v.clear();
         match self.sensing {
