@@ -269,9 +269,37 @@ fn bound(best: &[Near], m: usize) -> f64 {
     }
 }
 
+/// What the searches made with one `Scratch` did, summed: `caql bench --history` reports them
+/// per query, to show where a search's work goes.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct SearchCounts {
+    pub queries: u64,
+    /// The query's states whose lists were walked.
+    pub lists: u64,
+    pub postings: u64,
+    /// Distinct plays met in the lists.
+    pub met: u64,
+    /// Queries that walked every state's list.
+    pub walked_all: u64,
+    /// Queries that stopped the walk for the few light plays left (`light_limit`).
+    pub light_stops: u64,
+    /// Plays met whose bound was loose, measured in full before the final pass.
+    pub loose: u64,
+    /// Light plays not met, measured in full.
+    pub light: u64,
+    /// Values (distances or bounds) that went to the final pass.
+    pub candidates: u64,
+    /// Distances the final pass measured (equal keys are measured once).
+    pub distances: u64,
+    /// Upper bounds from measuring the m most promising plays met (`upper_bound`).
+    pub bounds: u64,
+}
+
 /// Per-thread work space of `nearest_in`, reused across queries.
 #[derive(Debug, Default, Clone)]
 pub struct Scratch {
+    /// What the searches with this work space did.
+    pub counts: SearchCounts,
     touched: Vec<bool>,
     list: Vec<u32>,
     cand: Vec<(f64, u32)>,
@@ -583,6 +611,7 @@ impl History {
             w.acc.resize(n, (0.0, 0.0));
         }
         w.list.clear();
+        w.counts.queries += 1;
         let len = q.len as usize;
         let mut order = [0usize; KEY_LEN];
         for (i, o) in order[..len].iter_mut().enumerate() {
@@ -647,6 +676,7 @@ impl History {
                 }
             }
             let qx = q.p[i];
+            w.counts.lists += 1;
             let own = self.metric.term(qx, 0.0);
             rest = after[j + 1];
             lacking += own;
@@ -699,6 +729,9 @@ impl History {
                 recheck = lacking + (upper - lacking) / 2.0;
             }
         }
+        w.counts.met += w.list.len() as u64;
+        w.counts.walked_all += walked_all as u64;
+        w.counts.light_stops += light.is_some() as u64;
         w.cand.clear();
         w.measure.clear();
         // The plays met that the states not walked could still bring within `upper`.
@@ -729,6 +762,7 @@ impl History {
                 w.cand.push((near, slot));
             }
         }
+        w.counts.loose += w.measure.len() as u64;
         w.measure.iter().for_each(|&s| self.prefetch_key(s));
         for &slot in &w.measure {
             let near = qn + self.norms[slot as usize] - 2.0 * self.overlap(&w.dense, slot as usize);
@@ -742,6 +776,7 @@ impl History {
             let mut run = (u64::MAX, u64::MAX, 0.0);
             w.measure.clear();
             w.measure.extend(Apart::new(self, &w.touched, m, limit));
+            w.counts.light += w.measure.len() as u64;
             w.measure.iter().for_each(|&s| self.prefetch_key(s));
             for &slot in &w.measure {
                 let s = slot as usize;
@@ -783,6 +818,7 @@ impl History {
         }
         // Each value is a play's distance or a lower bound on it: the m smallest are measured
         // first, then every other whose value is within the m-th distance found.
+        w.counts.candidates += w.cand.len() as u64;
         let mut best = Vec::with_capacity(m + 1);
         if w.cand.len() > m {
             w.cand
@@ -805,6 +841,7 @@ impl History {
             let dist = match seen[at] {
                 (s, d) if s != u32::MAX && self.plays[s as usize].key == *key => d,
                 _ => {
+                    w.counts.distances += 1;
                     let d = self.metric.distance(q, key);
                     seen[at] = (slot, d);
                     d
@@ -821,6 +858,7 @@ impl History {
         // A play's first meeting is recorded without a branch: whether it was met before is a
         // coin toss that a predicted branch loses about half the time.
         let mut len = w.list.len();
+        w.counts.postings += list.len() as u64;
         w.list.resize(len + list.len(), 0);
         for &(entry, px) in list {
             let slot = entry & SLOT_MASK;
@@ -932,6 +970,7 @@ impl History {
     /// `|q| + |p| - 2 s` so far, measured in full (the query is spread in `dense`); far tighter
     /// than the partial sums while few lists are walked.
     fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
+        w.counts.bounds += 1;
         w.cand.clear();
         w.cand.extend(
             w.list

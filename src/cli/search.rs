@@ -5,7 +5,7 @@
 
 use super::eval::load_run;
 use anyhow::Result;
-use caql::abap::history::{History, KeyBits, Scratch};
+use caql::abap::history::{History, KeyBits, Scratch, SearchCounts};
 use caql::error::Error;
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -46,6 +46,21 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
                 .map(|q| history.nearest_in(q, m, &mut w).len())
                 .sum()
         });
+        // Each query asked twice in a row: the second finds its lists and keys in the cache,
+        // so its time is the search's work without the waits on memory.
+        let twice = timed(seconds, || {
+            let mut w = Scratch::default();
+            queries
+                .iter()
+                .map(|q| {
+                    history.nearest_in(q, m, &mut w).len() + history.nearest_in(q, m, &mut w).len()
+                })
+                .sum()
+        });
+        let mut w = Scratch::default();
+        queries.iter().for_each(|q| {
+            history.nearest_in(q, m, &mut w);
+        });
         let all = timed(seconds, || {
             queries
                 .par_iter()
@@ -75,10 +90,31 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
             "queries": queries.len(),
             "queries_per_s_one_thread": queries.len() as f64 / one,
             "queries_per_s_all_threads": queries.len() as f64 / all,
+            "us_per_query_one_thread": 1e6 * one / queries.len() as f64,
+            "us_per_query_asked_again": 1e6 * (twice - one).max(0.0) / queries.len() as f64,
+            "per_query": per_query(&w.counts),
             "threads": rayon::current_num_threads(),
         }));
     }
     Ok(rows)
+}
+
+/// The searches' counts as means per query.
+fn per_query(c: &SearchCounts) -> Value {
+    let q = c.queries.max(1) as f64;
+    let mean = |x: u64| x as f64 / q;
+    json!({
+        "lists_walked": mean(c.lists),
+        "postings_walked": mean(c.postings),
+        "plays_met": mean(c.met),
+        "walked_every_list": mean(c.walked_all),
+        "stopped_for_light_plays": mean(c.light_stops),
+        "loose_bounds_measured": mean(c.loose),
+        "light_plays_measured": mean(c.light),
+        "upper_bounds": mean(c.bounds),
+        "final_candidates": mean(c.candidates),
+        "final_distances": mean(c.distances),
+    })
 }
 
 /// Seconds per call of `f`, over at least one call and about `seconds` in all.
@@ -94,15 +130,25 @@ fn timed(seconds: f64, mut f: impl FnMut() -> usize) -> f64 {
 
 /// One row as a line.
 pub fn describe(row: &Value) -> String {
+    let q = |k: &str| row["per_query"][k].as_f64().unwrap_or(0.0);
+    let m = row["m"].as_f64().unwrap_or(0.0);
     format!(
-        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread, {:.0} on {}; {:.0} plays/s entering the history",
+        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread ({:.2} us a query, {:.2} asked again at once), {:.0} on {}; {:.0} plays/s entering the history; per query {:.1} postings walked, {:.1} plays met, {:.1} keys read in full",
         row["plays"],
         row["m"],
         row["newest"],
         row["queries"],
         row["queries_per_s_one_thread"].as_f64().unwrap_or(0.0),
+        row["us_per_query_one_thread"].as_f64().unwrap_or(0.0),
+        row["us_per_query_asked_again"].as_f64().unwrap_or(0.0),
         row["queries_per_s_all_threads"].as_f64().unwrap_or(0.0),
         row["threads"],
         row["inserts_per_s"].as_f64().unwrap_or(0.0),
+        q("postings_walked"),
+        q("plays_met"),
+        q("loose_bounds_measured")
+            + q("light_plays_measured")
+            + q("final_distances")
+            + m * q("upper_bounds"),
     )
 }

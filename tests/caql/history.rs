@@ -295,3 +295,37 @@ fn a_split_query_among_plays_holding_its_states_in_their_tails_answers_as_a_scan
         }
     }
 }
+
+#[test]
+fn the_search_counts_its_work() {
+    // Forty plays at one state, one query there: the walk reads that one list whole and stops,
+    // having met each play once, and the forty share one key, measured once.
+    let mut h = History::new(100, Metric::L2);
+    for t in 0..40u64 {
+        h.push(Play {
+            key: BeliefKey::from_pairs([(7, 0.5)]),
+            action: t as u32 % 4,
+            time: t,
+        });
+    }
+    let mut w = Scratch::default();
+    let q = BeliefKey::from_pairs([(7, 0.5)]);
+    assert_eq!(h.nearest_in(&q, 12, &mut w), h.nearest_scan(&q, 12));
+    let c = w.counts;
+    assert_eq!(
+        (c.queries, c.lists, c.postings, c.met),
+        (1, 1, 40, 40),
+        "{c:?}"
+    );
+    assert_eq!(
+        (c.walked_all, c.light_stops, c.loose, c.light),
+        (1, 0, 0, 0),
+        "{c:?}"
+    );
+    assert_eq!(c.distances, 1, "{c:?}");
+    assert_eq!(c.candidates, 40, "{c:?}");
+    // The counts add up over the queries of one work space.
+    h.nearest_in(&BeliefKey::from_pairs([(8, 1.0)]), 12, &mut w);
+    assert_eq!((w.counts.queries, w.counts.lists), (2, 2), "{:?}", w.counts);
+    assert_eq!(w.counts.postings, 40, "state 8 has no list: {:?}", w.counts);
+}

@@ -3,7 +3,7 @@
 //! skipped, unless `CAQL_REQUIRE_BENCHMARKS=1`, which makes a missing folder a failure.
 
 use caql::abap::bap::{self, Decision, JointSpace, Uninformed};
-use caql::abap::history::{BeliefKey, History, Metric, Play};
+use caql::abap::history::{BeliefKey, History, Metric, Play, Scratch};
 use caql::backend::cpu::CpuBackend;
 use caql::backend::device::Device;
 use caql::backend::{Backend, StepSize, UpdateForm};
