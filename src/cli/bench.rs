@@ -353,6 +353,8 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "backend": dev.describe(), "scenario": s, "envs": e,
                     "train_step_env_steps_per_s": train,
                     "abap_search_env_steps_per_s": abap,
+                    "searches_per_env_step": steps.searches / n.max(1.0),
+                    "search_us_per_search": 1e6 * steps.search / steps.searches.max(1.0),
                     "train_phases_env_steps_per_s": train_phases,
                     "no_coord_train_step_env_steps_per_s": no_coord,
                     "belief_q_env_steps_per_s": belief_q,

@@ -241,6 +241,8 @@ impl TrainStep {
         Ok(me)
     }
 
+    /// One training step as `caql train` runs it at `t`: its epsilon, tau and delta_t (and so
+    /// D_t, which decides how many environments' rules read the history).
     fn step(&mut self) -> caql::error::Result<()> {
         let e = self.envs.len() as u64;
         self.envs.step(
@@ -249,7 +251,7 @@ impl TrainStep {
             &mut self.history,
             self.t,
             true,
-            0.5,
+            self.cfg.delta(self.t),
             &self.done,
             &mut self.rewards,
         )?;

@@ -34,6 +34,9 @@ pub struct Phases {
     pub learn: f64,
     /// The episodes' ends and resets.
     pub resets: f64,
+    /// Not seconds: the nearest-play searches made (one per distinct key whose plays a rule
+    /// reads), so that the search's time can be read per search.
+    pub searches: f64,
 }
 
 impl Phases {
@@ -48,6 +51,7 @@ impl Phases {
             insert: self.insert - before.insert,
             learn: self.learn - before.learn,
             resets: self.resets - before.resets,
+            searches: self.searches - before.searches,
         }
     }
 }
@@ -332,6 +336,7 @@ impl Envs {
             of.push(q);
         }
         let keys = &self.keys;
+        self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
         self.answers.resize_with(queries.len(), Vec::new);
         self.answers[..queries.len()]
             .par_iter_mut()
