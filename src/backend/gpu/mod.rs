@@ -136,11 +136,14 @@ pub struct Gpu {
 }
 
 impl Gpu {
-    /// The first adapter (`WGPU_BACKEND` and the other wgpu variables apply), or `None`.
-    /// With `hardware_only`, software adapters count as none.
+    /// The first Vulkan, Metal or DX12 adapter, or `None`. `WGPU_BACKEND` (and the other wgpu
+    /// variables) override the choice: GL only when asked for, since wgpu's GLES backend shares
+    /// one context behind a lock that panics after a second's wait, which a slow shader
+    /// compile on another thread exceeds. With `hardware_only`, software adapters count as none.
     pub fn open(hardware_only: bool) -> Result<Option<Gpu>> {
-        let instance =
-            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = wgpu::Backends::PRIMARY;
+        let instance = wgpu::Instance::new(desc.with_env());
         let adapter =
             match pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
                 power_preference: wgpu::PowerPreference::HighPerformance,
