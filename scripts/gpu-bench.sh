@@ -8,8 +8,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-gpu-bench.json}"
-envs="${GPU_BENCH_ENVS:-1,64,1024,4096,16384,65536}"
+envs="${GPU_BENCH_ENVS:-64,1024,4096,16384,65536}"
 seconds="${GPU_BENCH_SECONDS:-1.5}"
+# The point of learning the training steps are measured at, in transitions (the bench's
+# default, half the config's run); the warm-up takes at / E steps, which at E = 1 on a GPU
+# would outlast the part's time limit, so the sweep starts at 64.
+at="${GPU_BENCH_AT:-500000}"
 scenario="${GPU_BENCH_SCENARIO:-mit}"
 quality_envs="${GPU_BENCH_QUALITY_ENVS:-4096,16384}"
 budget="${GPU_BENCH_BUDGET:-1000000}"
@@ -36,7 +40,7 @@ part() {
   fi
 }
 status=0
-part sweep --envs "$envs" --seconds "$seconds"
+part sweep --envs "$envs" --seconds "$seconds" --at "$at"
 part quality --envs "$quality_envs" --quality 0.95 --quality-every "$every" \
   --quality-budget "$budget" --quality-trials "$trials"
 { printf '{"sweep": '; cat "$tmp/sweep.json"; printf ',\n"time_to_quality": '; cat "$tmp/quality.json"; printf '}\n'; } > "$out"

@@ -233,6 +233,10 @@ pub(crate) enum Cmd {
         /// Measured time per figure.
         #[arg(long, default_value_t = 1.0)]
         seconds: f64,
+        /// Transitions each training step learns for before it is measured (default: half
+        /// the config's learn.transitions, the middle of the run it describes).
+        #[arg(long)]
+        at: Option<u64>,
         /// Also write the results as JSON here.
         #[arg(short, long)]
         out: Option<PathBuf>,

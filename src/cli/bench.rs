@@ -27,6 +27,8 @@ pub struct BenchArgs {
     pub scenarios: Vec<String>,
     pub envs: Vec<usize>,
     pub seconds: f64,
+    /// Transitions the training steps learn for before they are measured.
+    pub at: Option<u64>,
     pub out: Option<PathBuf>,
     pub quality: Option<super::quality::QualityArgs>,
     pub history: Option<PathBuf>,
@@ -192,6 +194,24 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         }
     }
     let base = Config::load(None, &a.sets)?;
+    if a.at.is_some() && (a.history.is_some() || a.quality.is_some()) {
+        return Err(Error::invalid(
+            "--at",
+            "applies to the step measurements only, not to --history or --quality",
+        )
+        .into());
+    }
+    let at = a.at.unwrap_or(base.learn.transitions / 2);
+    if at > base.learn.transitions {
+        return Err(Error::invalid(
+            "--at",
+            format!(
+                "{at} is past the run the config describes (learn.transitions = {})",
+                base.learn.transitions
+            ),
+        )
+        .into());
+    }
     if a.history.is_some() && !a.sets.is_empty() {
         return Err(Error::invalid(
             "--set",
@@ -273,9 +293,16 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         return finish(cli, a, doc);
     }
     let copy = copy_bandwidth();
+    // Counted in the transitions the training steps learn before they are measured, which
+    // take most of a bench's time at small E.
+    let learnt: u64 = a
+        .envs
+        .iter()
+        .map(|&e| 2 * super::step_rates::warm_steps(at, e) * e as u64)
+        .sum();
     let pb = bar(
         cli,
-        (devices.len() * a.scenarios.len() * a.envs.len()) as u64,
+        devices.len() as u64 * a.scenarios.len() as u64 * learnt,
         "bench",
     );
     let mut rows = Vec::new();
@@ -290,7 +317,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             let game = game_of(&cfg)?;
             let (j, na) = (game.joint_states, game.joint_actions);
             for &e in &a.envs {
-                pb.inc(1);
+                pb.set_prefix(format!("{s} E={e}"));
                 let dense = 2 * e as u128 * j as u128 * 4;
                 if matches!(dev, Device::Gpu(_)) && dense > cfg.memory_limit_bytes as u128 {
                     rows.push(json!({"backend": dev.describe(), "scenario": s, "envs": e,
@@ -303,10 +330,10 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Gpu(_) => 3 * dense <= cfg.memory_limit_bytes as u128,
                     Device::Cpu => true,
                 };
-                let ((phase, belief_q, nnz), (train, n, steps), (no_coord, _, _)) = if together {
+                let ((phase, belief_q, nnz), caql, no_coord) = if together {
                     let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, &cfg, a.seconds);
-                    let mut c = TrainStep::new(dev, &game, &cfg, e, a.seconds, Method::Caql)?;
-                    let mut nc = TrainStep::new(dev, &game, &cfg, e, a.seconds, Method::NoCoord)?;
+                    let mut c = TrainStep::new(dev, &game, &cfg, e, at, Method::Caql, &pb)?;
+                    let mut nc = TrainStep::new(dev, &game, &cfg, e, at, Method::NoCoord, &pb)?;
                     let share = a.seconds / ROUNDS as f64;
                     for _ in 0..ROUNDS {
                         b.run(share);
@@ -322,7 +349,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                         b.report()
                     };
                     let train = |method| -> Result<_> {
-                        let mut t = TrainStep::new(dev, &game, &cfg, e, a.seconds, method)?;
+                        let mut t = TrainStep::new(dev, &game, &cfg, e, at, method, &pb)?;
                         t.run(a.seconds)?;
                         Ok(t.report())
                     };
@@ -336,6 +363,8 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Cpu => nnz * 8.0 * 2.0 + nnz * (8.0 + na as f64 * 4.0),
                 };
                 let achieved = belief_q * bytes_per_env;
+                let (train, n, steps) = (caql.rate, caql.env_steps, &caql.phases);
+                let no_coord = no_coord.rate;
                 // Env-steps per second of each phase alone.
                 let share = |x: f64| if x > 0.0 { n / x } else { 0.0 };
                 let abap = share(steps.search);
@@ -352,6 +381,8 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 let row = json!({
                     "backend": dev.describe(), "scenario": s, "envs": e,
                     "train_step_env_steps_per_s": train,
+                    "learnt_transitions": caql.at,
+                    "delta": caql.delta,
                     "abap_search_env_steps_per_s": abap,
                     "searches_per_env_step": steps.searches / n.max(1.0),
                     "search_us_per_search": 1e6 * steps.search / steps.searches.max(1.0),
@@ -369,10 +400,11 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 if !cli.quiet && !cli.json {
                     pb.suspend(|| {
                         println!(
-                            "{:<28} {:<9} E={:<6} train {:>9.0}/s  no-coord {:>9.0}/s  abap {:>9.0}/s  belief+Q {:>9.0}/s  {:>9.0} B/step  {:>5.1}% of {:.1} GB/s",
+                            "{:<28} {:<9} E={:<6} t={:<8} train {:>9.0}/s  no-coord {:>9.0}/s  abap {:>9.0}/s  belief+Q {:>9.0}/s  {:>9.0} B/step  {:>5.1}% of {:.1} GB/s",
                             dev.describe().chars().take(28).collect::<String>(),
                             s,
                             e,
+                            caql.at,
                             train,
                             no_coord,
                             abap,

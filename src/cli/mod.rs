@@ -272,6 +272,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             scenarios,
             envs,
             seconds,
+            at,
             out,
             quality,
             quality_every,
@@ -286,6 +287,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                 scenarios: scenarios.clone(),
                 envs: envs.clone(),
                 seconds: *seconds,
+                at: *at,
                 out: out.clone(),
                 quality: quality.map(|share| quality::QualityArgs {
                     share,

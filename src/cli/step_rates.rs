@@ -185,7 +185,24 @@ impl BeliefQ {
     }
 }
 
-/// The full training step of a method (CAQL's ABAP over a history filled by a warm-up).
+/// The steps that learn `at` transitions at E environments (at least one).
+pub fn warm_steps(at: u64, e: usize) -> u64 {
+    at.div_ceil(e as u64).max(1)
+}
+
+/// What `TrainStep` measured.
+pub struct TrainReport {
+    /// Env-steps per second of the whole step.
+    pub rate: f64,
+    pub env_steps: f64,
+    /// Seconds spent in each phase.
+    pub phases: Phases,
+    /// Transitions learnt before the measured steps, and the config's delta_t there.
+    pub at: u64,
+    pub delta: f64,
+}
+
+/// The full training step of a method, as `caql train` runs it at a point of the run.
 pub struct TrainStep {
     cfg: Config,
     team: Team,
@@ -194,28 +211,37 @@ pub struct TrainStep {
     done: Vec<bool>,
     rewards: Vec<f64>,
     t: u64,
-    /// Phases and seconds before the first measured step, steps and seconds measured since.
+    /// Transitions and phases before the first measured step; steps and seconds measured since.
+    before_t: u64,
     before: Phases,
     steps: u64,
     seconds: f64,
 }
 
 impl TrainStep {
-    /// Warms up until the environments have left their common start (episodes of different
-    /// lengths desynchronise them, as in a long run) and the history is full: 200 steps or the
-    /// steps that fill it, whichever is more, cut at `seconds`.
+    /// Learns for `at` transitions first (at least one step), so that theta, D_t and the
+    /// history are those of a run at that point: at theta = 0 every D_t
+    /// holds every joint action and every environment searches, while later in a run many
+    /// D_t hold one member and need no search. The point is a number of transitions, never
+    /// a time, so that the figures do not depend on `--seconds` or the machine's speed.
     pub fn new(
         device: &Device,
         game: &Arc<TeamGame>,
         base: &Config,
         e: usize,
-        seconds: f64,
+        at: u64,
         method: Method,
+        progress: &indicatif::ProgressBar,
     ) -> caql::error::Result<TrainStep> {
         let mut cfg = base.clone();
         cfg.learn.method = method;
         cfg.learn.envs = e;
-        let envs = Envs::new(game.clone(), device.backend(game, e)?, 1, 0);
+        // As `caql train` starts: the config's initial theta and seed.
+        let mut backend = device.backend(game, e)?;
+        if let Some(theta) = caql::learn::init::initial_theta(&cfg.learn, game) {
+            backend.set_theta(&theta);
+        }
+        let envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
         let history = History::new(cfg.history_capacity(), cfg.abap.metric);
         let mut me = TrainStep {
             team: Team::All(method),
@@ -224,20 +250,18 @@ impl TrainStep {
             done: vec![false; e],
             rewards: vec![0.0; e],
             t: 0,
+            before_t: 0,
             before: Phases::default(),
             steps: 0,
             seconds: 0.0,
             cfg,
         };
-        let warm = (me.cfg.history_capacity().div_ceil(e) as u64).max(200);
-        let clock = Instant::now();
-        for i in 0..warm {
+        for _ in 0..warm_steps(at, e) {
             me.step()?;
-            if i >= 2 && clock.elapsed().as_secs_f64() > seconds {
-                break;
-            }
+            progress.inc(e as u64);
         }
         me.before = me.envs.phases;
+        me.before_t = me.t;
         Ok(me)
     }
 
@@ -271,14 +295,14 @@ impl TrainStep {
         Ok(())
     }
 
-    /// Env-steps per second of the whole step, the env-steps measured, and the seconds spent
-    /// in each phase.
-    pub fn report(&self) -> (f64, f64, Phases) {
+    pub fn report(&self) -> TrainReport {
         let n = (self.steps * self.envs.len() as u64) as f64;
-        (
-            n / self.seconds.max(1e-12),
-            n,
-            self.envs.phases.since(&self.before),
-        )
+        TrainReport {
+            rate: n / self.seconds.max(1e-12),
+            env_steps: n,
+            phases: self.envs.phases.since(&self.before),
+            at: self.before_t,
+            delta: self.cfg.delta(self.before_t),
+        }
     }
 }

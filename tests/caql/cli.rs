@@ -506,9 +506,14 @@ fn writes_touch_only_their_target() {
         args.extend(["-o", out.to_str().unwrap()]);
         caql(&args)
     };
-    let (code, _, err) = bench(&target, &[]);
+    let (code, _, err) = bench(&target, &["--at", "64"]);
     assert_eq!(code, 0, "{err}");
-    assert!(std::fs::read_to_string(&target).unwrap().contains("rows"));
+    // The steps are measured where --at puts them, however short --seconds is.
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&target).unwrap()).unwrap();
+    let row = &doc["rows"][0];
+    assert_eq!(row["learnt_transitions"], 64, "{row}");
+    assert!(row["delta"].as_f64().is_some_and(|d| d > 0.0), "{row}");
     // A bad override of the measured runs' config is refused before anything is measured.
     let refused = dir.join("refused.json");
     for (set, key) in [("abap.m=0", "abap.m"), ("learn.nope=1", "learn.nope")] {
@@ -517,6 +522,14 @@ fn writes_touch_only_their_target() {
         assert!(err.contains(key) && err.lines().count() == 1, "{err}");
         assert!(!refused.exists());
     }
+    // The point of learning is checked against the run the config describes.
+    let (code, _, err) = bench(&refused, &["--at", "100", "--set", "learn.transitions=50"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("--at") && err.contains("learn.transitions"),
+        "{err}"
+    );
+    assert!(!refused.exists());
     // --history searches with the saved run's config, so an override there would be ignored.
     let (code, _, err) = bench(
         &refused,
@@ -525,7 +538,7 @@ fn writes_touch_only_their_target() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--set") && err.contains("--history"), "{err}");
     assert!(!refused.exists());
-    let (code, _, err) = bench(&folder, &[]);
+    let (code, _, err) = bench(&folder, &["--at", "64"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("afolder") && !err.contains(".tmp"), "{err}");
     assert_eq!(
