@@ -249,6 +249,10 @@ pub struct AbapConfig {
     /// How environments that ask with one key in one step see each other's plays.
     #[serde(default)]
     pub same_key: SameKey,
+    /// CAQL's play where D_t is a product set of more than one member (`bap` or
+    /// `own-part-of-d`).
+    #[serde(default)]
+    pub product: crate::abap::bap::Product,
 }
 
 /// Environments of one step whose beliefs share a key (every environment just reset shares the
@@ -363,6 +367,7 @@ impl Default for Config {
                 metric: Metric::L2,
                 uninformed: default_uninformed(),
                 same_key: SameKey::default(),
+                product: Default::default(),
             },
             eval: EvalConfig {
                 trials: 2000,

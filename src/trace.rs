@@ -56,7 +56,7 @@ pub struct Entry {
 pub struct Choice {
     pub rule: String,
     /// `rule`, `joint`, or ABAP's branch: `sole`, `recent`, `best-response`, `uninformed`,
-    /// `few-plays`.
+    /// `few-plays`, `product`.
     pub why: String,
     pub action: String,
 }

@@ -43,6 +43,21 @@ impl JointSpace {
         }
         false
     }
+    /// Whether D (as `in_d`) is a product set: every mix of its members, each agent's part
+    /// taken from any member, is a member. That is D without a `conflict`; it is tested here by
+    /// size, since D always lies in the product of its agents' parts.
+    pub fn product(&self, in_d: &[bool]) -> bool {
+        let mut parts = vec![0u64; self.agents];
+        let mut size = 0usize;
+        for u in (0..in_d.len()).filter(|&u| in_d[u]) {
+            size += 1;
+            for (i, p) in parts.iter_mut().enumerate() {
+                *p |= 1 << self.part(u as u32, i);
+            }
+        }
+        let mixes: usize = parts.iter().map(|p| p.count_ones() as usize).product();
+        size > 0 && mixes == size
+    }
     /// The others' profile: `u` with agent `i`'s part zeroed.
     pub fn others(&self, u: u32, i: usize) -> u32 {
         self.with_part(u, i, 0)
@@ -71,6 +86,19 @@ pub enum Uninformed {
     Any,
     /// Its own part of a uniformly drawn member of D: the tie is broken toward actions that
     /// some member of D uses, since the rest can never score in the virtual game.
+    OwnPartOfD,
+}
+
+/// What CAQL plays where D holds more than one joint action and is a product set
+/// (`JointSpace::product`): there any own part of any member coordinates, whatever the others
+/// pick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Product {
+    /// BAP as everywhere else (with the search, and its bias toward the latest convention).
+    #[default]
+    Bap,
+    /// Its own part of a uniformly drawn member of D, as No-Coord plays, with no search.
     OwnPartOfD,
 }
 
@@ -137,6 +165,8 @@ pub enum Branch {
     BestResponse,
     /// Best response with no sample completable into D (see `Uninformed`).
     Uninformed,
+    /// D a product set, under `Product::OwnPartOfD`: an own part of a drawn member of D.
+    Product,
 }
 
 impl Branch {
@@ -147,6 +177,7 @@ impl Branch {
             Branch::Recent => "recent",
             Branch::BestResponse => "best-response",
             Branch::Uninformed => "uninformed",
+            Branch::Product => "product",
         }
     }
 }
@@ -157,6 +188,12 @@ impl Branch {
 /// need be drawn or even found. With `Uninformed::Any` the uninformed case may play anything.
 pub fn needs_plays(members: usize, uninformed: Uninformed) -> bool {
     !(members == 1 && uninformed == Uninformed::OwnPartOfD)
+}
+
+/// Whether CAQL plays D by `Product::OwnPartOfD`, without the plays: D of more than one member
+/// (one member keeps `sole`) and a product set.
+pub fn by_product(space: &JointSpace, in_d: &[bool], product: Product) -> bool {
+    product == Product::OwnPartOfD && in_d.iter().filter(|&&d| d).count() > 1 && space.product(in_d)
 }
 
 /// D's one member, where BAP plays it without the plays (`needs_plays`).

@@ -15,6 +15,7 @@ pub struct Shared<'a> {
     pub m: usize,
     pub k: usize,
     pub uninformed: bap::Uninformed,
+    pub product: bap::Product,
 }
 
 /// Boltzmann over `Q_i(a_i) = max_{a_-i} Q(a_i, a_-i)` at temperature `tau`.
@@ -107,6 +108,10 @@ fn own_action(
         |rng: &mut Stream| space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), agent);
     let a = match rule {
         Rule::Caql => {
+            if bap::by_product(&space, in_d, s.product) {
+                let u = uniform_among(in_d.iter().copied(), rng);
+                return (space.part(u, agent), Why::Bap(Branch::Product));
+            }
             let (a, b) = bap::bap_branch(
                 &Decision {
                     space,

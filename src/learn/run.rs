@@ -96,6 +96,7 @@ impl Decider<'_> {
             m: self.cfg.abap.m,
             k: self.cfg.abap.k,
             uninformed: self.cfg.abap.uninformed,
+            product: self.cfg.abap.product,
         };
         let mut why = [Why::default(); MAX_ROBOTS];
         let u = policy::joint_action(self.team, &shared, in_d, self.explore, rng, &mut why);
@@ -206,6 +207,8 @@ pub struct Envs {
     answers: Vec<Vec<(u32, u64)>>,
     /// Per distinct query: whether some environment asking it reads the answer.
     needed: Vec<bool>,
+    /// One environment's D_t, unpacked (`abap.product`).
+    in_d: Vec<bool>,
     /// The search's work spaces, lent to rayon's jobs and given back: a fresh one would be
     /// allocated and zeroed per job (tens per step), each as large as the history.
     scratch: Mutex<Vec<Scratch>>,
@@ -254,6 +257,7 @@ impl Envs {
             queries: Vec::new(),
             answers: Vec::new(),
             needed: Vec::new(),
+            in_d: Vec::new(),
             scratch: Mutex::new(Vec::new()),
             skip: vec![false; e],
             coeff: vec![0.0; e],
@@ -319,6 +323,7 @@ impl Envs {
         let words = crate::backend::mask_words(self.game.joint_actions);
         let needed = &mut self.needed;
         needed.clear();
+        let in_d = &mut self.in_d;
         for (e, k) in self.keys.iter().enumerate() {
             if done[e] {
                 of.push(u32::MAX);
@@ -332,7 +337,14 @@ impl Envs {
             }
             let mask = &self.mask[e * words..(e + 1) * words];
             let members = mask.iter().map(|w| w.count_ones() as usize).sum();
-            needed[q as usize] |= self.record || bap::needs_plays(members, cfg.abap.uninformed);
+            // D is unpacked only under the option.
+            let product = cfg.abap.product != bap::Product::Bap && {
+                in_d.clear();
+                in_d.extend((0..self.game.joint_actions).map(|u| crate::backend::in_mask(mask, u)));
+                bap::by_product(&self.space, in_d, cfg.abap.product)
+            };
+            needed[q as usize] |=
+                self.record || (bap::needs_plays(members, cfg.abap.uninformed) && !product);
             of.push(q);
         }
         let keys = &self.keys;

@@ -281,3 +281,68 @@ fn a_sole_optimal_joint_action_is_played_without_a_draw_or_a_play() {
         }
     }
 }
+
+/// A product set is exactly a D without a conflict: every subset of two agents' 4 x 4 joint
+/// actions and of three agents' 2 x 2 x 2.
+#[test]
+fn product_sets_are_the_sets_without_a_conflict() {
+    for space in [
+        JointSpace { agents: 2, own: 4 },
+        JointSpace { agents: 3, own: 2 },
+    ] {
+        let n = space.size();
+        for set in 1u32..(1 << n) {
+            let in_d: Vec<bool> = (0..n).map(|u| set >> u & 1 == 1).collect();
+            let members: Vec<u32> = (0..n as u32).filter(|&u| in_d[u as usize]).collect();
+            assert_eq!(
+                space.product(&in_d),
+                !space.conflict(&members),
+                "{space:?}: D = {members:?}"
+            );
+        }
+    }
+}
+
+/// With `abap.product = "own-part-of-d"`, a product set is played without the plays, always
+/// inside D and drawing over all of it; a D with a conflict, or the default, runs BAP.
+#[test]
+fn product_sets_are_played_without_the_plays_when_asked() {
+    use caql::abap::bap::{Branch, Product};
+    use caql::config::{Method, Team};
+    use caql::learn::policy::{Shared, Why, joint_action};
+    let space = JointSpace { agents: 2, own: 4 };
+    let team = Team::All(Method::Caql);
+    let q = vec![0.0f32; 16];
+    // {0, 2} x {1, 3}: agent 0's part is the least significant digit.
+    let product: Vec<bool> = (0..16u32)
+        .map(|u| [0, 2].contains(&(u % 4)) && [1, 3].contains(&(u / 4)))
+        .collect();
+    let conflict: Vec<bool> = (0..16u32).map(|u| u == 0 || u == 5).collect();
+    let shared = |product| Shared {
+        space,
+        q: &q,
+        delta: 0.0,
+        plays: &[],
+        m: 12,
+        k: 3,
+        uninformed: Uninformed::OwnPartOfD,
+        product,
+    };
+    let mut rng: Vec<Stream> = (0..2).map(|i| Stream::new(9, i)).collect();
+    let mut seen = std::collections::BTreeSet::new();
+    for _ in 0..400 {
+        let mut why = [Why::default(); 2];
+        let s = shared(Product::OwnPartOfD);
+        let u = joint_action(&team, &s, &product, None, &mut rng, &mut why);
+        assert!(product[u as usize], "{u} is outside D");
+        assert_eq!(why, [Why::Bap(Branch::Product); 2]);
+        seen.insert(u);
+        let bap = [Why::Bap(Branch::FewPlays); 2];
+        let u = joint_action(&team, &s, &conflict, None, &mut rng, &mut why);
+        assert_eq!(why, bap, "D = {{0, 5}} chose {u}");
+        let s = shared(Product::Bap);
+        let u = joint_action(&team, &s, &product, None, &mut rng, &mut why);
+        assert_eq!(why, bap, "the default chose {u}");
+    }
+    assert_eq!(seen.len(), 4, "drew {seen:?} of D's four members");
+}
