@@ -47,15 +47,15 @@ impl JointSpace {
     /// taken from any member, is a member. That is D without a `conflict`; it is tested here by
     /// size, since D always lies in the product of its agents' parts.
     pub fn product(&self, in_d: &[bool]) -> bool {
-        let mut parts = vec![0u64; self.agents];
-        let mut size = 0usize;
-        for u in (0..in_d.len()).filter(|&u| in_d[u]) {
-            size += 1;
-            for (i, p) in parts.iter_mut().enumerate() {
-                *p |= 1 << self.part(u as u32, i);
-            }
-        }
-        let mixes: usize = parts.iter().map(|p| p.count_ones() as usize).product();
+        let members = || (0..in_d.len() as u32).filter(|&u| in_d[u as usize]);
+        // One pass per agent, so that nothing is allocated per decision.
+        let parts = |i| {
+            members()
+                .fold(0u64, |p, u| p | 1 << self.part(u, i))
+                .count_ones()
+        };
+        let mixes: usize = (0..self.agents).map(|i| parts(i) as usize).product();
+        let size = members().count();
         size > 0 && mixes == size
     }
     /// The others' profile: `u` with agent `i`'s part zeroed.

@@ -81,6 +81,13 @@ pub fn in_mask(mask: &[u32], u: usize) -> bool {
     mask[u / 32] >> (u % 32) & 1 == 1
 }
 
+/// D_t's mask unpacked, one flag per joint action of `in_d`.
+pub fn unpack_mask(mask: &[u32], in_d: &mut [bool]) {
+    for (u, d) in in_d.iter_mut().enumerate() {
+        *d = in_mask(mask, u);
+    }
+}
+
 pub trait Backend: Send {
     /// A device fault that has made the answers since unreliable (a failed GPU readback, a
     /// lost device); the step stops with `Error::Device` when there is one.

@@ -85,9 +85,7 @@ impl Decider<'_> {
         let na = in_d.len();
         let words = crate::backend::mask_words(na);
         let m = &self.mask[e * words..(e + 1) * words];
-        for (u, d) in in_d.iter_mut().enumerate() {
-            *d = crate::backend::in_mask(m, u);
-        }
+        crate::backend::unpack_mask(m, in_d);
         let shared = Shared {
             space: self.space,
             q: &self.q[e * na..(e + 1) * na],
@@ -339,8 +337,8 @@ impl Envs {
             let members = mask.iter().map(|w| w.count_ones() as usize).sum();
             // D is unpacked only under the option.
             let product = cfg.abap.product != bap::Product::Bap && {
-                in_d.clear();
-                in_d.extend((0..self.game.joint_actions).map(|u| crate::backend::in_mask(mask, u)));
+                in_d.resize(self.game.joint_actions, false);
+                crate::backend::unpack_mask(mask, in_d);
                 bap::by_product(&self.space, in_d, cfg.abap.product)
             };
             needed[q as usize] |=
