@@ -14,6 +14,7 @@ pub mod learn;
 pub mod model;
 pub mod picture;
 pub mod planning;
+pub mod prefetch;
 pub mod rng;
 pub mod runs;
 pub mod scenario;

@@ -19,6 +19,8 @@ use std::collections::{BTreeSet, HashMap};
 use std::hash::{BuildHasherDefault, Hasher};
 use std::sync::OnceLock;
 
+use crate::prefetch::prefetch;
+
 pub const KEY_LEN: usize = 16;
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -189,21 +191,6 @@ impl Metric {
     }
 }
 
-/// Asks the cache for the line holding `at`: a hint only, no result depends on it (nothing
-/// on targets other than x86-64).
-#[inline]
-fn prefetch<T>(at: *const T) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        // SAFETY: SSE is part of every x86_64 target, and a prefetch neither reads into the
-        // program nor faults, whatever the address.
-        unsafe { _mm_prefetch::<_MM_HINT_T0>(at.cast::<i8>()) };
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = at;
-}
-
 /// Hashes a joint state for the posting lists: one multiply, since a query looks up 16 of them
 /// and the keys are small integers, not input an adversary picks.
 #[derive(Debug, Default, Clone, Copy)]
@@ -324,23 +311,54 @@ fn bucket(p: f32) -> usize {
     ((p * BUCKETS as f32) as usize).min(BUCKETS - 1)
 }
 
-/// Bits of a posting's first word that hold the play's slot; the four above them hold the
-/// entry's place in the play's key, so that removing a posting finds the one moved into its
-/// place without reading that play's key (a cache miss per entry, 16 per play).
-const SLOT_BITS: u32 = 28;
-const SLOT_MASK: u32 = (1 << SLOT_BITS) - 1;
+/// The most plays a history holds: configs and checkpoints are checked against it before
+/// anything is allocated.
+pub const MAX_CAPACITY: usize = 1 << 28;
 
-/// The most plays a history holds (`SLOT_BITS`).
-pub const MAX_CAPACITY: usize = 1 << SLOT_BITS;
-
-/// One state's postings, (slot and entry, probability), split by `bucket`: a query walks only the
-/// buckets whose probabilities could bring a play within the m-th distance at that state.
+/// One bucket's postings, (slot, probability), oldest first. Plays leave the history in the
+/// order they came, so the play leaving is at the front of every list that holds it: removal
+/// pops fronts, and nothing in the lists moves or needs its place recorded.
 #[derive(Debug, Clone, Default)]
-struct Postings([Vec<(u32, f32)>; BUCKETS]);
+struct Fifo {
+    items: Vec<(u32, f32)>,
+    /// Postings before this have left; dropped once they are half the vector.
+    head: usize,
+}
+
+impl Fifo {
+    #[inline]
+    fn live(&self) -> &[(u32, f32)] {
+        &self.items[self.head..]
+    }
+    #[inline]
+    fn len(&self) -> usize {
+        self.items.len() - self.head
+    }
+    #[inline]
+    fn pop_front(&mut self, slot: u32) {
+        debug_assert_eq!(
+            self.items[self.head].0, slot,
+            "the oldest play leaves first"
+        );
+        self.head += 1;
+        if self.head == self.items.len() {
+            self.items.clear();
+            self.head = 0;
+        } else if 2 * self.head >= self.items.len() {
+            self.items.drain(..self.head);
+            self.head = 0;
+        }
+    }
+}
+
+/// One state's postings split by `bucket`: a query walks only the buckets whose probabilities
+/// could bring a play within the m-th distance at that state.
+#[derive(Debug, Clone, Default)]
+struct Postings([Fifo; BUCKETS]);
 
 impl Postings {
     fn len(&self) -> usize {
-        self.0.iter().map(Vec::len).sum()
+        self.0.iter().map(Fifo::len).sum()
     }
 }
 
@@ -454,8 +472,6 @@ pub struct History {
     norms: Vec<f64>,
     /// Joint state -> (slot, probability) of the plays whose key holds it.
     postings: HashMap<u32, Postings, BuildHasherDefault<StateHash>>,
-    /// Per slot and key entry: where that entry sits in its state's posting list.
-    pos: Vec<[u32; KEY_LEN]>,
     /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
     by_norm: BTreeSet<NormKey>,
     /// Each play's key hash.
@@ -482,7 +498,6 @@ impl History {
             next: 0,
             norms: Vec::new(),
             postings: HashMap::default(),
-            pos: Vec::new(),
             by_norm: BTreeSet::new(),
             hashes: Vec::new(),
             mixed: false,
@@ -541,11 +556,10 @@ impl History {
             self.mixed = true;
         }
         self.by_norm.insert(self.norm_key(slot));
-        for (j, (x, p)) in key.entries().enumerate() {
+        for (x, p) in key.entries() {
             self.states = self.states.max(x as usize + 1);
             let list = &mut self.postings.entry(x).or_default().0[bucket(p)];
-            self.pos[s][j] = list.len() as u32;
-            list.push((slot | (j as u32) << SLOT_BITS, p));
+            list.items.push((slot, p));
         }
     }
 
@@ -553,14 +567,9 @@ impl History {
         let s = slot as usize;
         let key = self.plays[s].key;
         self.by_norm.remove(&self.norm_key(slot));
-        for (j, (x, p)) in key.entries().enumerate() {
+        for (x, p) in key.entries() {
             let list = &mut self.postings.get_mut(&x).expect("indexed state").0[bucket(p)];
-            let at = self.pos[s][j] as usize;
-            list.swap_remove(at);
-            if let Some(&(moved, _)) = list.get(at) {
-                let jm = (moved >> SLOT_BITS) as usize;
-                self.pos[(moved & SLOT_MASK) as usize][jm] = at as u32;
-            }
+            list.pop_front(slot);
         }
     }
 
@@ -573,7 +582,6 @@ impl History {
             self.seqs.push(self.pushed);
             self.norms.push(0.0);
             self.hashes.push(0);
-            self.pos.push([0; KEY_LEN]);
             self.index(self.plays.len() as u32 - 1);
         } else {
             let slot = self.next as u32;
@@ -706,7 +714,7 @@ impl History {
             // where many postings lie in the buckets around it, the bound they give may leave
             // those unwalked.
             let home = bucket(qx);
-            self.walk(&lists.0[home], qx, w);
+            self.walk(lists.0[home].live(), qx, w);
             let r = reach(upper);
             let around: usize = (0..BUCKETS)
                 .filter(|&b| b != home && within(b, r))
@@ -718,7 +726,7 @@ impl History {
             let r = reach(upper);
             for (b, list) in lists.0.iter().enumerate() {
                 if b != home && within(b, r) {
-                    self.walk(list, qx, w);
+                    self.walk(list.live(), qx, w);
                 }
             }
             // The bound costs a pass over the plays met, so it is sought again only once
@@ -860,8 +868,7 @@ impl History {
         let mut len = w.list.len();
         w.counts.postings += list.len() as u64;
         w.list.resize(len + list.len(), 0);
-        for &(entry, px) in list {
-            let slot = entry & SLOT_MASK;
+        for &(slot, px) in list {
             let s = slot as usize;
             prefetch(&self.norms[s]);
             w.list[len] = slot;
@@ -951,10 +958,10 @@ impl History {
             if b < 0 || b >= BUCKETS as isize {
                 continue;
             }
-            let list = &lists.0[b as usize];
+            let list = lists.0[b as usize].live();
             let take = list.len().min(want - w.values.len());
-            w.values.extend(list[..take].iter().map(|&(entry, px)| {
-                qn + self.norms[(entry & SLOT_MASK) as usize] - 2.0 * self.metric.shared(qx, px)
+            w.values.extend(list[..take].iter().map(|&(slot, px)| {
+                qn + self.norms[slot as usize] - 2.0 * self.metric.shared(qx, px)
             }));
             if w.values.len() == want {
                 break;
