@@ -14,6 +14,7 @@
 pub mod cpu;
 pub mod device;
 pub mod gpu;
+mod power;
 mod summed;
 
 use crate::abap::history::BeliefKey;
@@ -49,7 +50,7 @@ impl StepSize {
                 alpha0,
                 scale,
                 power,
-            } => alpha0 * (1.0 + n / scale).powf(-power),
+            } => alpha0 * power::neg_pow(1.0 + n / scale, power),
         }
     }
 }

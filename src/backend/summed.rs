@@ -12,6 +12,22 @@
 
 use super::{StepSize, UpdateForm};
 use crate::belief::sparse::{Initial, SparseBelief};
+use crate::prefetch::prefetch;
+
+/// How many environments ahead the loops ask for a belief's entries: each belief is two
+/// allocations of its own, and its first read would otherwise wait on memory.
+const AHEAD: usize = 4;
+
+/// Asks for the entries of environment `e + AHEAD`'s belief.
+#[inline]
+fn prefetch_ahead(prev: &[SparseBelief], e: usize) {
+    if let Some(b) = prev.get(e + AHEAD) {
+        for v in [b.idx.as_ptr(), b.p.as_ptr().cast()] {
+            prefetch(v);
+            prefetch(v.wrapping_add(16));
+        }
+    }
+}
 
 /// What every range's task reads.
 pub(super) struct Step<'a> {
@@ -48,20 +64,106 @@ pub(super) struct Scratch {
     /// in environment order whatever the order of the entries).
     reached_states: Vec<Vec<u32>>,
     memo: Vec<Memo>,
+    /// Per joint action.
+    chains: Vec<Chains>,
+    /// The entries of the reuse pass and their chains.
+    entries: Vec<(u32, u32)>,
+    /// One environment's entries, their probabilities and step sizes (`additions`).
+    ks: Vec<u32>,
+    ps: Vec<f32>,
+    alphas: Vec<f32>,
 }
 
-/// The result of the initial beliefs' additions to an entry no other belief reached.
+/// Which chain works out the initial beliefs' additions from one starting count.
 #[derive(Debug, Clone, Copy, Default)]
 struct Memo {
-    /// (action, count bits) + 1; 0 for an empty slot.
+    /// Count bits + 1; 0 for an empty slot.
     key: u64,
-    visits: f32,
-    delta: f32,
-    /// How many times the entry would have entered `touched`.
-    pushes: u32,
+    chain: u32,
 }
 
-const MEMO_SLOTS: usize = 1024;
+/// The initial beliefs' additions to entries no other belief reached, one chain per starting
+/// count (per entry, for soft aggregation): each chain is the sequence of additions one such
+/// entry would get, and the chains run side by side, one environment at a time, so that
+/// their step sizes are found together.
+#[derive(Debug, Default)]
+struct Chains {
+    count: Vec<f32>,
+    total: Vec<f32>,
+    weight: Vec<f32>,
+    /// How many times the entry would have entered `touched`.
+    pushes: Vec<u32>,
+    /// Theta's entry (soft aggregation only).
+    theta: Vec<f32>,
+    alphas: Vec<f32>,
+    /// Each chain's step, once it has run.
+    delta: Vec<f32>,
+}
+
+impl Chains {
+    fn clear(&mut self) {
+        for v in [
+            &mut self.count,
+            &mut self.total,
+            &mut self.weight,
+            &mut self.theta,
+        ] {
+            v.clear();
+        }
+        self.pushes.clear();
+    }
+
+    fn start(&mut self, count: f32, theta: f32) -> u32 {
+        self.count.push(count);
+        self.total.push(0.0);
+        self.weight.push(0.0);
+        self.pushes.push(0);
+        self.theta.push(theta);
+        self.count.len() as u32 - 1
+    }
+
+    /// Every chain's additions from `envs`, in order: the operations of `additions`.
+    fn run(&mut self, s: &Step, envs: &[u32], soft: bool) {
+        let p = s.init.p;
+        for &e in envs {
+            let e = e as usize;
+            self.alphas.clear();
+            match s.step {
+                StepSize::Visits {
+                    alpha0,
+                    scale,
+                    power,
+                } => {
+                    for n in &mut self.count {
+                        *n += p;
+                    }
+                    self.alphas.extend_from_slice(&self.count);
+                    super::power::visits_alphas(&mut self.alphas, alpha0, scale, power);
+                }
+                StepSize::Schedule { .. } => {
+                    self.alphas.resize(self.count.len(), s.step.alpha(0.0));
+                }
+            }
+            for i in 0..self.count.len() {
+                let c = if soft {
+                    s.target[e] - self.theta[i]
+                } else {
+                    s.coeff[e]
+                };
+                let wk = self.alphas[i] * p;
+                self.pushes[i] += (self.weight[i] == 0.0) as u32;
+                self.total[i] += wk * c;
+                self.weight[i] += wk;
+            }
+        }
+        self.delta.clear();
+        let steps = self.total.iter().zip(&self.weight);
+        self.delta.extend(steps.map(|(t, w)| t / w.max(1.0)));
+    }
+}
+
+/// Memo slots per joint action.
+const MEMO_SLOTS: usize = 256;
 
 /// The reuse pass visits each (state of the initial support, joint action) once, about what
 /// one environment on the initial belief adds per joint action: it pays from this many such
@@ -75,47 +177,6 @@ fn apply(touched: &[u32], theta: &mut [f32], sum: &mut [f32], weight: &mut [f32]
         theta[k] += sum[k] / weight[k].max(1.0);
         sum[k] = 0.0;
         weight[k] = 0.0;
-    }
-}
-
-/// The step size after an entry's count became `count`, the last one kept: the entries the
-/// initial beliefs reach share their counts, so most calls repeat the one before.
-struct Alpha {
-    step: StepSize,
-    last: (u32, f32),
-}
-
-impl Alpha {
-    fn at(&mut self, count: f32) -> f32 {
-        if count.to_bits() != self.last.0 {
-            self.last = (count.to_bits(), self.step.alpha(count));
-        }
-        self.last.1
-    }
-
-    /// One addition of probability `p` and coefficient `c` to an entry: its count raised
-    /// first (when counted), then its sums. Whether the entry's weight was zero before. The
-    /// one pass and the reuse both add through here, so their operations are the same.
-    #[inline]
-    fn add(
-        &mut self,
-        counted: bool,
-        count: &mut f32,
-        sums: (&mut f32, &mut f32),
-        p: f32,
-        c: f32,
-    ) -> bool {
-        let step = if counted {
-            *count += p;
-            self.at(*count)
-        } else {
-            self.step.alpha(0.0)
-        };
-        let wk = step * p;
-        let empty = *sums.1 == 0.0;
-        *sums.0 += wk * c;
-        *sums.1 += wk;
-        empty
     }
 }
 
@@ -137,15 +198,63 @@ pub(super) fn initial_by_action(
     }
 }
 
+/// The slices one environment's additions write.
+struct Sums<'a> {
+    theta: &'a [f32],
+    sum: &'a mut [f32],
+    weight: &'a mut [f32],
+    visits: &'a mut [f32],
+}
+
+/// Environment `e`'s additions to the entries `w.ks` (probabilities `w.ps`), which are
+/// distinct: each entry's count raised, then all their step sizes at once (`power`), then
+/// the sums. Per entry these are the operations of one addition after another, in the same
+/// order, so the result is that of one addition after another.
+fn additions(s: &Step, e: usize, r: Sums, w: &mut Scratch) {
+    let Sums {
+        theta,
+        sum,
+        weight,
+        visits,
+    } = r;
+    w.alphas.clear();
+    match s.step {
+        StepSize::Visits {
+            alpha0,
+            scale,
+            power,
+        } => {
+            for (&k, &p) in w.ks.iter().zip(&w.ps) {
+                let count = &mut visits[k as usize];
+                *count += p;
+                w.alphas.push(*count);
+            }
+            super::power::visits_alphas(&mut w.alphas, alpha0, scale, power);
+        }
+        StepSize::Schedule { .. } => w.alphas.resize(w.ks.len(), s.step.alpha(0.0)),
+    }
+    let soft = s.form == UpdateForm::SoftAggregation;
+    for ((&k, &p), &step) in w.ks.iter().zip(&w.ps).zip(&w.alphas) {
+        let k = k as usize;
+        let c = if soft {
+            s.target[e] - theta[k]
+        } else {
+            s.coeff[e]
+        };
+        let wk = step * p;
+        if weight[k] == 0.0 {
+            w.touched.push(k as u32);
+        }
+        sum[k] += wk * c;
+        weight[k] += wk;
+    }
+}
+
 /// Adds the step's updates to the entries of `r`.
 pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     let na = s.na;
     let counted = matches!(s.step, StepSize::Visits { .. });
     let soft = s.form == UpdateForm::SoftAggregation;
-    let mut alpha = Alpha {
-        step: s.step,
-        last: (f32::NAN.to_bits(), 1.0),
-    };
     let Range {
         lo,
         hi,
@@ -158,37 +267,37 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         let from = idx.partition_point(|&x| (x as usize) < lo);
         from..idx.partition_point(|&x| (x as usize) < hi)
     };
-    let mut uncounted = 0.0;
-    let mut add = |x: usize, p: f32, e: usize, a: usize, touched: &mut Vec<u32>| {
-        let k = (x - lo) * na + a;
-        let c = if soft {
-            s.target[e] - theta[k]
-        } else {
-            s.coeff[e]
-        };
-        let count = if counted {
-            &mut visits[k]
-        } else {
-            &mut uncounted
-        };
-        if alpha.add(counted, count, (&mut sum[k], &mut weight[k]), p, c) {
-            touched.push(k as u32);
-        }
-    };
     let initial: usize = s.initial_by_action.iter().map(Vec::len).sum();
     // With few environments on the initial belief, the marking and the reuse cost more than
     // they save: every addition in one pass over the environments.
     if initial < MEMO_FROM * na {
         for (e, b) in s.prev.iter().enumerate() {
+            prefetch_ahead(s.prev, e);
             if s.coeff[e] == 0.0 {
                 continue;
             }
             let a = s.actions[e] as usize;
             let idx = if b.initial { &s.init.support } else { &b.idx };
-            for i in in_range(idx) {
-                let p = if b.initial { s.init.p } else { b.p[i] };
-                add(idx[i] as usize, p, e, a, &mut w.touched);
+            let at = in_range(idx);
+            w.ks.clear();
+            w.ks.extend(
+                idx[at.clone()]
+                    .iter()
+                    .map(|&x| ((x as usize - lo) * na + a) as u32),
+            );
+            w.ps.clear();
+            if b.initial {
+                w.ps.resize(w.ks.len(), s.init.p);
+            } else {
+                w.ps.extend_from_slice(&b.p[at]);
             }
+            let sums = Sums {
+                theta,
+                sum,
+                weight,
+                visits,
+            };
+            additions(s, e, sums, w);
         }
         apply(&w.touched, theta, sum, weight);
         w.touched.clear();
@@ -201,6 +310,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     w.reached_states.iter_mut().for_each(Vec::clear);
     // The entries the other beliefs reach.
     for (e, b) in s.prev.iter().enumerate() {
+        prefetch_ahead(s.prev, e);
         if s.coeff[e] == 0.0 || b.initial {
             continue;
         }
@@ -215,30 +325,50 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     }
     // Those entries, environment by environment as in one pass.
     for (e, b) in s.prev.iter().enumerate() {
+        prefetch_ahead(s.prev, e);
         if s.coeff[e] == 0.0 {
             continue;
         }
         let a = s.actions[e] as usize;
+        w.ks.clear();
+        w.ps.clear();
         if b.initial {
-            for &x in &w.reached_states[a] {
-                if s.init.holds(x as usize) {
-                    add(x as usize, s.init.p, e, a, &mut w.touched);
-                }
-            }
+            let held = w.reached_states[a]
+                .iter()
+                .filter(|&&x| s.init.holds(x as usize));
+            w.ks.extend(held.map(|&x| ((x as usize - lo) * na + a) as u32));
+            w.ps.resize(w.ks.len(), s.init.p);
         } else {
-            for i in in_range(&b.idx) {
-                add(b.idx[i] as usize, b.p[i], e, a, &mut w.touched);
-            }
+            let at = in_range(&b.idx);
+            w.ks.extend(
+                b.idx[at.clone()]
+                    .iter()
+                    .map(|&x| ((x as usize - lo) * na + a) as u32),
+            );
+            w.ps.extend_from_slice(&b.p[at]);
         }
+        let sums = Sums {
+            theta,
+            sum,
+            weight,
+            visits,
+        };
+        additions(s, e, sums, w);
     }
     apply(&w.touched, theta, sum, weight);
     w.touched.clear();
     // The rest of the initial support: the same additions, in the same order, from the entry's
-    // count alone (and theta's entry, for soft aggregation, which is not reused).
+    // count alone (and theta's entry, for soft aggregation, which is not reused). Per joint
+    // action, the entries are grouped by their starting count, and each group's additions are
+    // worked out once, side by side with the other groups' (`Chains`). The entries are read and
+    // written in the order they lie in memory.
+    let support = &s.init.support[in_range(&s.init.support)];
     w.memo.clear();
-    w.memo.resize(MEMO_SLOTS, Memo::default());
-    let p = s.init.p;
-    for &x in &s.init.support[in_range(&s.init.support)] {
+    w.memo.resize(na * MEMO_SLOTS, Memo::default());
+    w.chains.resize_with(na, Chains::default);
+    w.chains.iter_mut().for_each(Chains::clear);
+    w.entries.clear();
+    for &x in support {
         let row = (x as usize - lo) * na;
         for (a, envs) in s.initial_by_action.iter().enumerate() {
             let k = row + a;
@@ -246,39 +376,32 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                 continue;
             }
             let start = if counted { visits[k] } else { 0.0 };
-            let key = ((a as u64) << 32 | start.to_bits() as u64) + 1;
-            let slot = (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 54) as usize;
-            let m = match w.memo[slot] {
-                m if m.key == key && !soft => m,
+            let key = start.to_bits() as u64 + 1;
+            let slot = a * MEMO_SLOTS + (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 56) as usize;
+            let chain = match w.memo[slot] {
+                m if m.key == key && !soft => m.chain,
                 _ => {
-                    let (mut count, mut total, mut weight, mut pushes) = (start, 0.0f32, 0.0f32, 0);
-                    for &e in envs {
-                        let c = if soft {
-                            s.target[e as usize] - theta[k]
-                        } else {
-                            s.coeff[e as usize]
-                        };
-                        pushes +=
-                            alpha.add(counted, &mut count, (&mut total, &mut weight), p, c) as u32;
-                    }
-                    let m = Memo {
-                        key,
-                        visits: count,
-                        delta: total / weight.max(1.0),
-                        pushes,
-                    };
-                    w.memo[slot] = m;
-                    m
+                    let chain = w.chains[a].start(start, if soft { theta[k] } else { 0.0 });
+                    w.memo[slot] = Memo { key, chain };
+                    chain
                 }
             };
-            if counted {
-                visits[k] = m.visits;
-            }
-            theta[k] += m.delta;
-            // An entry entered twice was cleared by its first entry, and the second adds zero.
-            for _ in 1..m.pushes {
-                theta[k] += 0.0;
-            }
+            w.entries.push((k as u32, chain));
+        }
+    }
+    for (chains, envs) in w.chains.iter_mut().zip(s.initial_by_action) {
+        chains.run(s, envs, soft);
+    }
+    for &(k, chain) in &w.entries {
+        let (k, chain) = (k as usize, chain as usize);
+        let chains = &w.chains[k % na];
+        if counted {
+            visits[k] = chains.count[chain];
+        }
+        theta[k] += chains.delta[chain];
+        // An entry entered twice was cleared by its first entry, and the second adds zero.
+        for _ in 1..chains.pushes[chain] {
+            theta[k] += 0.0;
         }
     }
 }
