@@ -66,8 +66,12 @@ pub(super) struct Scratch {
     memo: Vec<Memo>,
     /// Per joint action.
     chains: Vec<Chains>,
-    /// The entries of the reuse pass and their chains.
-    entries: Vec<(u32, u32)>,
+    /// The entries of the reuse pass, their joint actions and their chains.
+    entries: Vec<(u32, u32, u32)>,
+    /// The joint actions some environment on the initial belief updates.
+    actions: Vec<u32>,
+    /// Per joint action, the last memo entry found.
+    last: Vec<Memo>,
     /// One environment's entries, their probabilities and step sizes (`additions`).
     ks: Vec<u32>,
     ps: Vec<f32>,
@@ -368,33 +372,52 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     w.chains.resize_with(na, Chains::default);
     w.chains.iter_mut().for_each(Chains::clear);
     w.entries.clear();
+    w.actions.clear();
+    let active = s.initial_by_action.iter().enumerate();
+    w.actions.extend(
+        active
+            .filter(|(_, envs)| !envs.is_empty())
+            .map(|(a, _)| a as u32),
+    );
+    // Most entries of an action share one count (those only initial beliefs ever reached),
+    // so each action's last key is tried before the table.
+    w.last.clear();
+    w.last.resize(na, Memo::default());
     for &x in support {
         let row = (x as usize - lo) * na;
-        for (a, envs) in s.initial_by_action.iter().enumerate() {
+        for &a in &w.actions {
+            let a = a as usize;
             let k = row + a;
-            if envs.is_empty() || w.reached[k / 64] >> (k % 64) & 1 == 1 {
+            if w.reached[k / 64] >> (k % 64) & 1 == 1 {
                 continue;
             }
             let start = if counted { visits[k] } else { 0.0 };
             let key = start.to_bits() as u64 + 1;
-            let slot = a * MEMO_SLOTS + (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 56) as usize;
-            let chain = match w.memo[slot] {
-                m if m.key == key && !soft => m.chain,
-                _ => {
-                    let chain = w.chains[a].start(start, if soft { theta[k] } else { 0.0 });
-                    w.memo[slot] = Memo { key, chain };
-                    chain
-                }
+            let chain = if w.last[a].key == key && !soft {
+                w.last[a].chain
+            } else {
+                let slot =
+                    a * MEMO_SLOTS + (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 56) as usize;
+                let m = match w.memo[slot] {
+                    m if m.key == key && !soft => m,
+                    _ => {
+                        let chain = w.chains[a].start(start, if soft { theta[k] } else { 0.0 });
+                        w.memo[slot] = Memo { key, chain };
+                        w.memo[slot]
+                    }
+                };
+                w.last[a] = m;
+                m.chain
             };
-            w.entries.push((k as u32, chain));
+            w.entries.push((k as u32, a as u32, chain));
         }
     }
     for (chains, envs) in w.chains.iter_mut().zip(s.initial_by_action) {
         chains.run(s, envs, soft);
     }
-    for &(k, chain) in &w.entries {
+    for &(k, a, chain) in &w.entries {
         let (k, chain) = (k as usize, chain as usize);
-        let chains = &w.chains[k % na];
+        let chains = &w.chains[a as usize];
         if counted {
             visits[k] = chains.count[chain];
         }
