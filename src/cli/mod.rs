@@ -354,14 +354,10 @@ pub(crate) fn bar_forced(cli: &Session, len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// The commit this binary was built from (`-dirty` with uncommitted changes; `unknown`
+/// without git), as `build.rs` found it.
 pub(crate) fn git_revision() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
+    env!("CAQL_GIT_REVISION").to_string()
 }
 
 /// The backend device, opened on first use; says which one when it is not plain CPU.
