@@ -14,7 +14,7 @@
 pub mod cpu;
 pub mod device;
 pub mod gpu;
-mod power;
+pub mod power;
 mod summed;
 
 use crate::abap::history::BeliefKey;

@@ -96,5 +96,6 @@ mod mixed;
 mod pomdp;
 mod resume;
 mod shaders;
+mod step_size;
 mod team;
 mod trace;
