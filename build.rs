@@ -15,13 +15,24 @@ fn main() {
         Some(head) => {
             let changed = git(&["status", "--porcelain", "--untracked-files=no"])
                 .is_some_and(|s| !s.is_empty());
-            if changed { format!("{head}-dirty") } else { head }
+            if changed {
+                format!("{head}-dirty")
+            } else {
+                head
+            }
         }
         None => "unknown".to_string(),
     };
     println!("cargo:rustc-env=CAQL_GIT_REVISION={revision}");
     // A commit moves HEAD or the index; an edit moves a source file.
-    for path in [".git/HEAD", ".git/index", "src", "shaders", "Cargo.toml", "build.rs"] {
+    for path in [
+        ".git/HEAD",
+        ".git/index",
+        "src",
+        "shaders",
+        "Cargo.toml",
+        "build.rs",
+    ] {
         println!("cargo:rerun-if-changed={path}");
     }
 }
