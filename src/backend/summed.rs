@@ -202,6 +202,35 @@ pub(super) fn initial_by_action(
     }
 }
 
+/// One environment's entries in the range, `(lo, na, a)`: its states `xs` under joint action
+/// a into `w.ks`, their probabilities `ps` (`None`: the initial belief's one, `p`) into
+/// `w.ps`.
+fn gather<'x>(
+    w: &mut Scratch,
+    xs: impl Iterator<Item = &'x u32>,
+    ps: Option<&[f32]>,
+    p: f32,
+    (lo, na, a): (usize, usize, usize),
+) {
+    w.ks.clear();
+    w.ks.extend(xs.map(|&x| ((x as usize - lo) * na + a) as u32));
+    w.ps.clear();
+    match ps {
+        Some(ps) => w.ps.extend_from_slice(ps),
+        None => w.ps.resize(w.ks.len(), p),
+    }
+}
+
+/// `gather` of a belief other than the initial one, its entries `at` of the range.
+fn gather_belief(
+    w: &mut Scratch,
+    b: &SparseBelief,
+    at: std::ops::Range<usize>,
+    place: (usize, usize, usize),
+) {
+    gather(w, b.idx[at.clone()].iter(), Some(&b.p[at]), 0.0, place);
+}
+
 /// The slices one environment's additions write.
 struct Sums<'a> {
     theta: &'a [f32],
@@ -281,19 +310,11 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                 continue;
             }
             let a = s.actions[e] as usize;
-            let idx = if b.initial { &s.init.support } else { &b.idx };
-            let at = in_range(idx);
-            w.ks.clear();
-            w.ks.extend(
-                idx[at.clone()]
-                    .iter()
-                    .map(|&x| ((x as usize - lo) * na + a) as u32),
-            );
-            w.ps.clear();
             if b.initial {
-                w.ps.resize(w.ks.len(), s.init.p);
+                let support = &s.init.support[in_range(&s.init.support)];
+                gather(w, support.iter(), None, s.init.p, (lo, na, a));
             } else {
-                w.ps.extend_from_slice(&b.p[at]);
+                gather_belief(w, b, in_range(&b.idx), (lo, na, a));
             }
             let sums = Sums {
                 theta,
@@ -334,22 +355,14 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             continue;
         }
         let a = s.actions[e] as usize;
-        w.ks.clear();
-        w.ps.clear();
         if b.initial {
-            let held = w.reached_states[a]
-                .iter()
-                .filter(|&&x| s.init.holds(x as usize));
-            w.ks.extend(held.map(|&x| ((x as usize - lo) * na + a) as u32));
-            w.ps.resize(w.ks.len(), s.init.p);
+            // Taken out of the scratch while its own lists are refilled.
+            let reached = std::mem::take(&mut w.reached_states[a]);
+            let held = reached.iter().filter(|&&x| s.init.holds(x as usize));
+            gather(w, held, None, s.init.p, (lo, na, a));
+            w.reached_states[a] = reached;
         } else {
-            let at = in_range(&b.idx);
-            w.ks.extend(
-                b.idx[at.clone()]
-                    .iter()
-                    .map(|&x| ((x as usize - lo) * na + a) as u32),
-            );
-            w.ps.extend_from_slice(&b.p[at]);
+            gather_belief(w, b, in_range(&b.idx), (lo, na, a));
         }
         let sums = Sums {
             theta,
