@@ -24,7 +24,13 @@ struct Batch {
     ranges: Vec<summed::Scratch>,
     /// Per joint action, the environments on the initial belief that update it.
     initial_by_action: Vec<Vec<u32>>,
+    /// The ranges of joint states and the environments' spans.
+    plan: summed::Plan,
 }
+
+/// Ranges of joint states per thread: more than one, so that a thread that finishes early
+/// takes another.
+const RANGES_PER_THREAD: usize = 4;
 
 pub struct CpuBackend {
     game: Arc<TeamGame>,
@@ -436,13 +442,20 @@ impl Backend for CpuBackend {
         // range, whose task takes the environments in order, so the result does not depend on
         // the cut or the number of threads.
         let states = self.game.joint_states;
-        let per = states.div_ceil(2 * rayon::current_num_threads()).max(1);
         summed::initial_by_action(
             &self.prev,
             actions,
             coeff,
             &mut self.batch.initial_by_action,
             na,
+        );
+        self.batch.plan.make(
+            &self.prev,
+            coeff,
+            &self.init,
+            &self.batch.initial_by_action,
+            states,
+            RANGES_PER_THREAD * rayon::current_num_threads(),
         );
         let mut parts = Vec::new();
         let (mut theta, mut sum, mut weight) = (
@@ -453,11 +466,10 @@ impl Backend for CpuBackend {
         let mut visits = &mut self.visits[..];
         self.batch
             .ranges
-            .resize_with(states.div_ceil(per), Default::default);
+            .resize_with(self.batch.plan.cuts.len() - 1, Default::default);
         let mut scratch = self.batch.ranges.iter_mut();
-        let mut lo = 0;
-        while lo < states {
-            let hi = (lo + per).min(states);
+        for cut in self.batch.plan.cuts.windows(2) {
+            let (lo, hi) = (cut[0], cut[1]);
             let n = (hi - lo) * na;
             let (t, t_rest) = std::mem::take(&mut theta).split_at_mut(n);
             let (s, s_rest) = std::mem::take(&mut sum).split_at_mut(n);
@@ -473,7 +485,6 @@ impl Backend for CpuBackend {
                 visits: v,
             };
             parts.push((range, scratch.next().expect("one work space per range")));
-            lo = hi;
         }
         let step = summed::Step {
             prev: &self.prev,
@@ -485,6 +496,7 @@ impl Backend for CpuBackend {
             form,
             na,
             initial_by_action: &self.batch.initial_by_action,
+            spans: &self.batch.plan.spans,
         };
         parts
             .into_par_iter()

@@ -18,10 +18,11 @@ use crate::prefetch::prefetch;
 /// allocations of its own, and its first read would otherwise wait on memory.
 const AHEAD: usize = 4;
 
-/// Asks for the entries of environment `e + AHEAD`'s belief.
+/// Asks for the entries of the belief `AHEAD` places after the i-th of `envs`.
 #[inline]
-fn prefetch_ahead(prev: &[SparseBelief], e: usize) {
-    if let Some(b) = prev.get(e + AHEAD) {
+fn prefetch_ahead(prev: &[SparseBelief], envs: &[u32], i: usize) {
+    if let Some(&e) = envs.get(i + AHEAD) {
+        let b = &prev[e as usize];
         for v in [b.idx.as_ptr(), b.p.as_ptr().cast()] {
             prefetch(v);
             prefetch(v.wrapping_add(16));
@@ -41,6 +42,8 @@ pub(super) struct Step<'a> {
     pub na: usize,
     /// Per joint action, the environments on the initial belief that update it, in order.
     pub initial_by_action: &'a [Vec<u32>],
+    /// Per environment, the first and last joint state it adds to (`Plan`).
+    pub spans: &'a [(u32, u32)],
 }
 
 /// One range's slices of theta, the sums and the counts (empty unless counted).
@@ -58,6 +61,8 @@ pub(super) struct Range<'a> {
 pub(super) struct Scratch {
     /// Entries with additions in `sum` and `weight`, once per addition to an empty one.
     touched: Vec<u32>,
+    /// The environments that add to the range, in order.
+    envs: Vec<u32>,
     /// Per entry, whether a belief other than the initial one reaches it this step.
     reached: Vec<u64>,
     /// Per joint action, the states of such entries (in no order: each entry's additions are
@@ -202,6 +207,83 @@ pub(super) fn initial_by_action(
     }
 }
 
+/// What an addition from a belief other than the initial one costs the update, against one
+/// entry of the reuse pass: it is scattered, and it takes a step size of its own.
+const BELIEF_ENTRY_COST: u32 = 8;
+
+/// How one step's update is shared among tasks: ranges of joint states of about equal work,
+/// and each environment's span of joint states, so that a range reads only the beliefs that
+/// meet it. The beliefs gather where the robots are, so ranges of equal width are not of equal
+/// work: one task would be left with most of the step. Where the cuts fall does not change the
+/// result (each entry lies in one range, which takes the environments in order), only how
+/// evenly the threads share it.
+#[derive(Debug, Default)]
+pub(super) struct Plan {
+    /// Per joint state, the update's work there.
+    cost: Vec<u32>,
+    /// The ranges' bounds, from 0 to the number of joint states.
+    pub cuts: Vec<usize>,
+    /// Per environment, the first and last joint state it adds to (empty: first > last).
+    pub spans: Vec<(u32, u32)>,
+}
+
+impl Plan {
+    /// Plans a step over `states` joint states in at most `parts` ranges.
+    pub(super) fn make(
+        &mut self,
+        prev: &[SparseBelief],
+        coeff: &[f32],
+        init: &Initial,
+        initial_by_action: &[Vec<u32>],
+        states: usize,
+        parts: usize,
+    ) {
+        let Plan { cost, cuts, spans } = self;
+        cost.clear();
+        cost.resize(states, 0);
+        let initial: usize = initial_by_action.iter().map(Vec::len).sum();
+        // The reuse pass visits each active joint action once per state; below `MEMO_FROM` every
+        // environment on the initial belief adds to each state of the support.
+        let per_state = if initial < MEMO_FROM * initial_by_action.len() {
+            initial
+        } else {
+            initial_by_action.iter().filter(|v| !v.is_empty()).count()
+        } as u32;
+        if per_state > 0 {
+            for &x in &init.support {
+                cost[x as usize] = per_state;
+            }
+        }
+        spans.clear();
+        for (b, &c) in prev.iter().zip(coeff) {
+            spans.push(match (b.idx.first(), b.idx.last()) {
+                _ if c == 0.0 => (u32::MAX, 0),
+                _ if b.initial => (0, u32::MAX),
+                (Some(&first), Some(&last)) => (first, last),
+                _ => (u32::MAX, 0),
+            });
+            if c != 0.0 && !b.initial {
+                for &x in &b.idx {
+                    cost[x as usize] += BELIEF_ENTRY_COST;
+                }
+            }
+        }
+        let total: u64 = cost.iter().map(|&c| c as u64).sum::<u64>() + states as u64;
+        let parts = parts.clamp(1, states.max(1)) as u64;
+        cuts.clear();
+        cuts.push(0);
+        let mut acc = 0u64;
+        for (x, &c) in cost.iter().enumerate() {
+            // Every state costs a little (its rows are cleared and walked), so ranges stay finite.
+            acc += c as u64 + 1;
+            if acc * parts >= total * cuts.len() as u64 && x + 1 < states {
+                cuts.push(x + 1);
+            }
+        }
+        cuts.push(states);
+    }
+}
+
 /// One environment's entries in the range, `(lo, na, a)`: its states `xs` under joint action
 /// a into `w.ks`, their probabilities `ps` (`None`: the initial belief's one, `p`) into
 /// `w.ps`.
@@ -300,15 +382,27 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         let from = idx.partition_point(|&x| (x as usize) < lo);
         from..idx.partition_point(|&x| (x as usize) < hi)
     };
+    // Only the environments whose span meets the range are read (most beliefs lie in one or
+    // two ranges).
+    let mut envs = std::mem::take(&mut w.envs);
+    envs.clear();
+    let meets = |&(_, &(first, last)): &(usize, &(u32, u32))| {
+        first as usize <= hi.saturating_sub(1) && last as usize >= lo && lo < hi
+    };
+    envs.extend(
+        s.spans
+            .iter()
+            .enumerate()
+            .filter(meets)
+            .map(|(e, _)| e as u32),
+    );
     let initial: usize = s.initial_by_action.iter().map(Vec::len).sum();
     // With few environments on the initial belief, the marking and the reuse cost more than
     // they save: every addition in one pass over the environments.
     if initial < MEMO_FROM * na {
-        for (e, b) in s.prev.iter().enumerate() {
-            prefetch_ahead(s.prev, e);
-            if s.coeff[e] == 0.0 {
-                continue;
-            }
+        for (i, &e) in envs.iter().enumerate() {
+            prefetch_ahead(s.prev, &envs, i);
+            let (e, b) = (e as usize, &s.prev[e as usize]);
             let a = s.actions[e] as usize;
             if b.initial {
                 let support = &s.init.support[in_range(&s.init.support)];
@@ -326,6 +420,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         }
         apply(&w.touched, theta, sum, weight);
         w.touched.clear();
+        w.envs = envs;
         return;
     }
     let entries = (hi - lo) * na;
@@ -334,9 +429,10 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     w.reached_states.resize_with(na, Vec::new);
     w.reached_states.iter_mut().for_each(Vec::clear);
     // The entries the other beliefs reach.
-    for (e, b) in s.prev.iter().enumerate() {
-        prefetch_ahead(s.prev, e);
-        if s.coeff[e] == 0.0 || b.initial {
+    for (i, &e) in envs.iter().enumerate() {
+        prefetch_ahead(s.prev, &envs, i);
+        let (e, b) = (e as usize, &s.prev[e as usize]);
+        if b.initial {
             continue;
         }
         let a = s.actions[e] as usize;
@@ -349,11 +445,9 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         }
     }
     // Those entries, environment by environment as in one pass.
-    for (e, b) in s.prev.iter().enumerate() {
-        prefetch_ahead(s.prev, e);
-        if s.coeff[e] == 0.0 {
-            continue;
-        }
+    for (i, &e) in envs.iter().enumerate() {
+        prefetch_ahead(s.prev, &envs, i);
+        let (e, b) = (e as usize, &s.prev[e as usize]);
         let a = s.actions[e] as usize;
         if b.initial {
             // Taken out of the scratch while its own lists are refilled.
@@ -372,6 +466,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         };
         additions(s, e, sums, w);
     }
+    w.envs = envs;
     apply(&w.touched, theta, sum, weight);
     w.touched.clear();
     // The rest of the initial support: the same additions, in the same order, from the entry's

@@ -421,7 +421,8 @@ fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
 /// The CPU backend's summed update equals one pass over the environments, entry by entry in
 /// environment order, bit for bit: with few environments on the initial belief (one pass) and
 /// with many (the initial beliefs' additions reused per count), for both forms and both step
-/// sizes, over two updates so that counts differ between entries.
+/// sizes, over two updates so that counts differ between entries. The tasks' ranges of joint
+/// states are cut by the beliefs, so some beliefs here meet many ranges.
 #[test]
 fn the_cpu_summed_update_is_one_pass_bit_for_bit() {
     use caql::belief::sparse::{Initial, SparseBelief};
@@ -455,9 +456,21 @@ fn the_cpu_summed_update_is_one_pass_bit_for_bit() {
                                     ..Default::default()
                                 };
                             }
-                            // A few states near a random one, so that entries are shared.
+                            // A few states near a random one, so that entries are shared, or
+                            // spread over the joint space, so that a belief meets every range
+                            // of the update's tasks.
                             let x = rng.below(j - 8);
-                            let idx: Vec<u32> = (0..4).map(|i| (x + 2 * i) as u32).collect();
+                            let spread = rng.uniform() < 0.25;
+                            let idx: Vec<u32> = (0..4)
+                                .map(|i| {
+                                    if spread {
+                                        x / 4 + i * (j / 4)
+                                    } else {
+                                        x + 2 * i
+                                    }
+                                })
+                                .map(|x| x as u32)
+                                .collect();
                             let w: Vec<f32> = (0..4).map(|_| 0.1 + rng.uniform() as f32).collect();
                             let total: f32 = w.iter().sum();
                             SparseBelief {
