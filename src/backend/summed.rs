@@ -77,6 +77,10 @@ pub(super) struct Scratch {
     actions: Vec<u32>,
     /// Per joint action, the last memo entry found.
     last: Vec<Memo>,
+    /// Per joint action, the chain of its first entry in the reuse pass, worked out before it.
+    lead: Vec<Lead>,
+    /// Where a lead chain runs.
+    one: Chains,
     /// One environment's entries, their probabilities and step sizes (`additions`).
     ks: Vec<u32>,
     ps: Vec<f32>,
@@ -89,6 +93,17 @@ struct Memo {
     /// Count bits + 1; 0 for an empty slot.
     key: u64,
     chain: u32,
+}
+
+/// One chain's result: the entry's count after the step, its step and how many times it would
+/// have entered `touched`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Lead {
+    /// Starting count bits + 1; 0 for none.
+    key: u64,
+    count: f32,
+    delta: f32,
+    pushes: u32,
 }
 
 /// The initial beliefs' additions to entries no other belief reached, one chain per starting
@@ -487,10 +502,43 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             .filter(|(_, envs)| !envs.is_empty())
             .map(|(a, _)| a as u32),
     );
-    // Most entries of an action share one count (those only initial beliefs ever reached),
-    // so each action's last key is tried before the table.
+    // Most entries of an action share one count (those only initial beliefs ever reached:
+    // 99% on CMU* follow late in a run). So each action's first entry's chain is run before
+    // the walk, and every entry with its count is finished as it is met, in one pass over
+    // theta and the counts. The other entries go by the table, and each action's last key is
+    // tried before it.
     w.last.clear();
     w.last.resize(na, Memo::default());
+    w.lead.clear();
+    w.lead.resize(na, Lead::default());
+    if !soft {
+        let mut open = w.actions.len();
+        for &x in support {
+            let row = (x as usize - lo) * na;
+            for &a in &w.actions {
+                let k = row + a as usize;
+                let lead = &mut w.lead[a as usize];
+                if lead.key != 0 || w.reached[k / 64] >> (k % 64) & 1 == 1 {
+                    continue;
+                }
+                let start = if counted { visits[k] } else { 0.0 };
+                let chains = &mut w.one;
+                chains.clear();
+                chains.start(start, 0.0);
+                chains.run(s, &s.initial_by_action[a as usize], false);
+                *lead = Lead {
+                    key: start.to_bits() as u64 + 1,
+                    count: chains.count[0],
+                    delta: chains.delta[0],
+                    pushes: chains.pushes[0],
+                };
+                open -= 1;
+            }
+            if open == 0 {
+                break;
+            }
+        }
+    }
     for &x in support {
         let row = (x as usize - lo) * na;
         for &a in &w.actions {
@@ -501,6 +549,17 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             }
             let start = if counted { visits[k] } else { 0.0 };
             let key = start.to_bits() as u64 + 1;
+            let lead = &w.lead[a];
+            if lead.key == key {
+                if counted {
+                    visits[k] = lead.count;
+                }
+                theta[k] += lead.delta;
+                for _ in 1..lead.pushes {
+                    theta[k] += 0.0;
+                }
+                continue;
+            }
             let chain = if w.last[a].key == key && !soft {
                 w.last[a].chain
             } else {
