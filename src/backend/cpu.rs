@@ -26,7 +26,17 @@ struct Batch {
     initial_by_action: Vec<Vec<u32>>,
     /// The ranges of joint states and the environments' spans.
     plan: summed::Plan,
+    /// Counts shared by the entries only initial beliefs reach (`summed::Range::shared`):
+    /// per entry whether it shares, per joint action the shared count, and its chain this
+    /// step. `sharing` is off until a step with the reuse pass, and after any other step.
+    shares: Vec<bool>,
+    shared_count: Vec<f32>,
+    shared: Vec<summed::Lead>,
+    sharing: bool,
 }
+
+/// Entries of the initial support whose counts choose the shared ones (`common_counts`).
+const SHARED_SAMPLE: usize = 64;
 
 /// Ranges of joint states per thread: more than one, so that a thread that finishes early
 /// takes another.
@@ -79,6 +89,55 @@ impl Held {
 }
 
 impl CpuBackend {
+    /// Writes the shared counts out to their entries, which count on their own from then on.
+    fn stop_sharing(&mut self) {
+        let mut visits = std::mem::take(&mut self.visits);
+        self.write_shared(&mut visits);
+        self.visits = visits;
+        self.batch.shares.clear();
+        self.batch.sharing = false;
+    }
+
+    /// Per joint action, the count most entries of the initial support hold, judged on a
+    /// sample of the support: the entries with it join the shared count as the reuse pass
+    /// meets them. Any count would give the same result; a common one saves the most.
+    fn common_counts(&self) -> Vec<f32> {
+        let na = self.game.joint_actions;
+        let support = &self.init.support;
+        let picks = SHARED_SAMPLE.min(support.len());
+        (0..na)
+            .map(|a| {
+                let mut seen: Vec<u32> = (0..picks)
+                    .map(|i| self.visits[support[i * support.len() / picks] as usize * na + a])
+                    .map(f32::to_bits)
+                    .collect();
+                seen.sort_unstable();
+                let runs = seen.chunk_by(|x, y| x == y);
+                let most = runs.max_by_key(|r| r.len()).map_or(0, |r| r[0]);
+                f32::from_bits(most)
+            })
+            .collect()
+    }
+
+    /// `visits` with the shared counts written to the entries that share them.
+    fn write_shared(&self, visits: &mut [f32]) {
+        if !self.batch.sharing {
+            return;
+        }
+        let na = self.game.joint_actions;
+        let counts = &self.batch.shared_count;
+        let rows = visits
+            .par_chunks_mut(na)
+            .zip(self.batch.shares.par_chunks(na));
+        rows.for_each(|(visits, shares)| {
+            for (a, (v, &sharing)) in visits.iter_mut().zip(shares).enumerate() {
+                if sharing {
+                    *v = counts[a];
+                }
+            }
+        });
+    }
+
     pub fn new(game: Arc<TeamGame>, envs: usize) -> CpuBackend {
         let theta = vec![0.0; game.joint_states * game.joint_actions];
         let init = Arc::new(Initial::new(&game));
@@ -457,6 +516,19 @@ impl Backend for CpuBackend {
             states,
             RANGES_PER_THREAD * rayon::current_num_threads(),
         );
+        let initial: usize = self.batch.initial_by_action.iter().map(Vec::len).sum();
+        let share = counted
+            && form == UpdateForm::SemiGradient
+            && initial >= summed::MEMO_FROM * na
+            && !self.init.support.is_empty();
+        if !share {
+            self.stop_sharing();
+        } else if !self.batch.sharing {
+            self.batch.shared_count = self.common_counts();
+            self.batch.shares.clear();
+            self.batch.shares.resize(self.theta.len(), false);
+            self.batch.sharing = true;
+        }
         let mut parts = Vec::new();
         let (mut theta, mut sum, mut weight) = (
             &mut self.theta[..],
@@ -464,6 +536,7 @@ impl Backend for CpuBackend {
             &mut self.batch.weight[..],
         );
         let mut visits = &mut self.visits[..];
+        let mut shares = &mut self.batch.shares[..];
         self.batch
             .ranges
             .resize_with(self.batch.plan.cuts.len() - 1, Default::default);
@@ -476,6 +549,8 @@ impl Backend for CpuBackend {
             let (w, w_rest) = std::mem::take(&mut weight).split_at_mut(n);
             let (v, v_rest) = std::mem::take(&mut visits).split_at_mut(if counted { n } else { 0 });
             (theta, sum, weight, visits) = (t_rest, s_rest, w_rest, v_rest);
+            let (h, h_rest) = std::mem::take(&mut shares).split_at_mut(if share { n } else { 0 });
+            shares = h_rest;
             let range = summed::Range {
                 lo,
                 hi,
@@ -483,6 +558,7 @@ impl Backend for CpuBackend {
                 sum: s,
                 weight: w,
                 visits: v,
+                shared: h,
             };
             parts.push((range, scratch.next().expect("one work space per range")));
         }
@@ -497,23 +573,43 @@ impl Backend for CpuBackend {
             na,
             initial_by_action: &self.batch.initial_by_action,
             spans: &self.batch.plan.spans,
+            shared_start: &[],
+            shared: &[],
+        };
+        if share {
+            summed::leads(&step, &self.batch.shared_count, &mut self.batch.shared);
+        }
+        let step = summed::Step {
+            shared_start: if share { &self.batch.shared_count } else { &[] },
+            shared: if share { &self.batch.shared } else { &[] },
+            ..step
         };
         parts
             .into_par_iter()
             .for_each(|(range, w)| summed::update_range(&step, range, w));
+        if share {
+            for (a, lead) in self.batch.shared.iter().enumerate() {
+                if !self.batch.initial_by_action[a].is_empty() {
+                    self.batch.shared_count[a] = lead.count;
+                }
+            }
+        }
     }
 
     fn visits(&mut self) -> Vec<f32> {
         if self.visits.is_empty() {
-            vec![0.0; self.theta.len()]
-        } else {
-            self.visits.clone()
+            return vec![0.0; self.theta.len()];
         }
+        let mut out = self.visits.clone();
+        self.write_shared(&mut out);
+        out
     }
 
     fn set_visits(&mut self, visits: &[f32]) {
         assert_eq!(visits.len(), self.theta.len(), "visits have J * U entries");
         self.visits = visits.to_vec();
+        self.batch.sharing = false;
+        self.batch.shares.clear();
     }
 
     fn save_beliefs(&mut self) -> Vec<SparseBelief> {

@@ -44,6 +44,10 @@ pub(super) struct Step<'a> {
     pub initial_by_action: &'a [Vec<u32>],
     /// Per environment, the first and last joint state it adds to (`Plan`).
     pub spans: &'a [(u32, u32)],
+    /// Where the counts are shared (`Range::shared`): per joint action, the count of its
+    /// sharing entries before the step, and their chain (`leads`). Empty otherwise.
+    pub shared_start: &'a [f32],
+    pub shared: &'a [Lead],
 }
 
 /// One range's slices of theta, the sums and the counts (empty unless counted).
@@ -54,6 +58,10 @@ pub(super) struct Range<'a> {
     pub sum: &'a mut [f32],
     pub weight: &'a mut [f32],
     pub visits: &'a mut [f32],
+    /// Per entry, whether its count is its joint action's shared one (`Step::shared_start`)
+    /// rather than its own in `visits`: the entries only initial beliefs reach all count
+    /// alike, so the reuse pass need not read or write their counts. Empty where not shared.
+    pub shared: &'a mut [bool],
 }
 
 /// A range's work space, kept across steps.
@@ -98,12 +106,34 @@ struct Memo {
 /// One chain's result: the entry's count after the step, its step and how many times it would
 /// have entered `touched`.
 #[derive(Debug, Clone, Copy, Default)]
-struct Lead {
+pub(super) struct Lead {
     /// Starting count bits + 1; 0 for none.
     key: u64,
-    count: f32,
+    pub(super) count: f32,
     delta: f32,
     pushes: u32,
+}
+
+/// Per joint action with environments on the initial belief, the chain of the entries whose
+/// count is `starts[a]` (semi-gradient only: under soft aggregation a chain reads theta).
+pub(super) fn leads(s: &Step, starts: &[f32], out: &mut Vec<Lead>) {
+    out.clear();
+    out.resize(s.na, Lead::default());
+    let mut one = Chains::default();
+    for (a, envs) in s.initial_by_action.iter().enumerate() {
+        if envs.is_empty() {
+            continue;
+        }
+        one.clear();
+        one.start(starts[a], 0.0);
+        one.run(s, envs, false);
+        out[a] = Lead {
+            key: starts[a].to_bits() as u64 + 1,
+            count: one.count[0],
+            delta: one.delta[0],
+            pushes: one.pushes[0],
+        };
+    }
 }
 
 /// The initial beliefs' additions to entries no other belief reached, one chain per starting
@@ -192,7 +222,7 @@ const MEMO_SLOTS: usize = 256;
 /// The reuse pass visits each (state of the initial support, joint action) once, about what
 /// one environment on the initial belief adds per joint action: it pays from this many such
 /// environments per joint action on.
-const MEMO_FROM: usize = 2;
+pub(super) const MEMO_FROM: usize = 2;
 
 /// Adds each touched entry's step and clears its sums.
 fn apply(touched: &[u32], theta: &mut [f32], sum: &mut [f32], weight: &mut [f32]) {
@@ -392,6 +422,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         sum,
         weight,
         visits,
+        shared,
     } = r;
     let in_range = |idx: &[u32]| {
         let from = idx.partition_point(|&x| (x as usize) < lo);
@@ -415,6 +446,10 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     // With few environments on the initial belief, the marking and the reuse cost more than
     // they save: every addition in one pass over the environments.
     if initial < MEMO_FROM * na {
+        debug_assert!(
+            shared.is_empty(),
+            "counts are shared only with the reuse pass"
+        );
         for (i, &e) in envs.iter().enumerate() {
             prefetch_ahead(s.prev, &envs, i);
             let (e, b) = (e as usize, &s.prev[e as usize]);
@@ -473,6 +508,16 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         } else {
             gather_belief(w, b, in_range(&b.idx), (lo, na, a));
         }
+        if !shared.is_empty() {
+            // These entries leave the shared count: theirs is written out first.
+            for &k in &w.ks {
+                let k = k as usize;
+                if shared[k] {
+                    shared[k] = false;
+                    visits[k] = s.shared_start[a];
+                }
+            }
+        }
         let sums = Sums {
             theta,
             sum,
@@ -511,7 +556,8 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     w.last.resize(na, Memo::default());
     w.lead.clear();
     w.lead.resize(na, Lead::default());
-    if !soft {
+    // With shared counts (`Range::shared`) those entries need no lead of the range's own.
+    if !soft && shared.is_empty() {
         let mut open = w.actions.len();
         for &x in support {
             let row = (x as usize - lo) * na;
@@ -546,6 +592,20 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             let k = row + a;
             if w.reached[k / 64] >> (k % 64) & 1 == 1 {
                 continue;
+            }
+            if !shared.is_empty() {
+                let lead = &s.shared[a];
+                // An entry whose own count is the shared one joins it.
+                if shared[k] || visits[k].to_bits() as u64 + 1 == lead.key {
+                    if !shared[k] {
+                        shared[k] = true;
+                    }
+                    theta[k] += lead.delta;
+                    for _ in 1..lead.pushes {
+                        theta[k] += 0.0;
+                    }
+                    continue;
+                }
             }
             let start = if counted { visits[k] } else { 0.0 };
             let key = start.to_bits() as u64 + 1;

@@ -23,16 +23,22 @@ fn learning_columns(c: &[CurveRow]) -> Vec<(u64, u64, u64, u64, u64)> {
 #[test]
 fn a_resumed_run_ends_bit_identical() {
     let g = game(2, CAMERA);
-    for (method, alpha_by) in [
-        (Method::Caql, AlphaBy::Visits),
-        (Method::Caql, AlphaBy::Transitions),
-        (Method::NoCoord, AlphaBy::Visits),
+    // The last case resets so many environments a step that the CPU update shares the counts
+    // of the entries only initial beliefs reach, and the checkpoints land while it does.
+    for (method, alpha_by, envs) in [
+        (Method::Caql, AlphaBy::Visits, 5),
+        (Method::Caql, AlphaBy::Transitions, 5),
+        (Method::NoCoord, AlphaBy::Visits, 5),
+        (Method::Caql, AlphaBy::Visits, 200),
     ] {
         let mut c = Config::default();
         c.learn.method = method;
         c.learn.alpha_by = alpha_by;
         c.learn.transitions = 3000;
-        c.learn.envs = 5;
+        c.learn.envs = envs;
+        if envs > 5 {
+            c.learn.episode_limit = 2;
+        }
         c.learn.log_every = 250;
         c.learn.theta0 = 1.0;
         c.abap.history = 400;
