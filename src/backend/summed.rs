@@ -114,25 +114,43 @@ pub(super) struct Lead {
     pushes: u32,
 }
 
+impl Lead {
+    /// The chain of an entry counted `start` that only the environments `envs`, on the
+    /// initial belief, update (semi-gradient only: under soft aggregation a chain reads theta).
+    fn of(s: &Step, envs: &[u32], start: f32, one: &mut Chains) -> Lead {
+        one.clear();
+        one.start(start, 0.0);
+        one.run(s, envs, false);
+        Lead {
+            key: start.to_bits() as u64 + 1,
+            count: one.count[0],
+            delta: one.delta[0],
+            pushes: one.pushes[0],
+        }
+    }
+}
+
+/// Adds a chain's step to theta's entry, as `apply` would have after `pushes` entries into
+/// `touched`.
+#[inline]
+fn add_step(theta: &mut f32, delta: f32, pushes: u32) {
+    *theta += delta;
+    // An entry entered twice was cleared by its first entry, and the second adds zero.
+    for _ in 1..pushes {
+        *theta += 0.0;
+    }
+}
+
 /// Per joint action with environments on the initial belief, the chain of the entries whose
-/// count is `starts[a]` (semi-gradient only: under soft aggregation a chain reads theta).
+/// count is `starts[a]`.
 pub(super) fn leads(s: &Step, starts: &[f32], out: &mut Vec<Lead>) {
     out.clear();
     out.resize(s.na, Lead::default());
     let mut one = Chains::default();
     for (a, envs) in s.initial_by_action.iter().enumerate() {
-        if envs.is_empty() {
-            continue;
+        if !envs.is_empty() {
+            out[a] = Lead::of(s, envs, starts[a], &mut one);
         }
-        one.clear();
-        one.start(starts[a], 0.0);
-        one.run(s, envs, false);
-        out[a] = Lead {
-            key: starts[a].to_bits() as u64 + 1,
-            count: one.count[0],
-            delta: one.delta[0],
-            pushes: one.pushes[0],
-        };
     }
 }
 
@@ -568,16 +586,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                     continue;
                 }
                 let start = if counted { visits[k] } else { 0.0 };
-                let chains = &mut w.one;
-                chains.clear();
-                chains.start(start, 0.0);
-                chains.run(s, &s.initial_by_action[a as usize], false);
-                *lead = Lead {
-                    key: start.to_bits() as u64 + 1,
-                    count: chains.count[0],
-                    delta: chains.delta[0],
-                    pushes: chains.pushes[0],
-                };
+                *lead = Lead::of(s, &s.initial_by_action[a as usize], start, &mut w.one);
                 open -= 1;
             }
             if open == 0 {
@@ -600,10 +609,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                     if !shared[k] {
                         shared[k] = true;
                     }
-                    theta[k] += lead.delta;
-                    for _ in 1..lead.pushes {
-                        theta[k] += 0.0;
-                    }
+                    add_step(&mut theta[k], lead.delta, lead.pushes);
                     continue;
                 }
             }
@@ -614,10 +620,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                 if counted {
                     visits[k] = lead.count;
                 }
-                theta[k] += lead.delta;
-                for _ in 1..lead.pushes {
-                    theta[k] += 0.0;
-                }
+                add_step(&mut theta[k], lead.delta, lead.pushes);
                 continue;
             }
             let chain = if w.last[a].key == key && !soft {
@@ -648,10 +651,6 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         if counted {
             visits[k] = chains.count[chain];
         }
-        theta[k] += chains.delta[chain];
-        // An entry entered twice was cleared by its first entry, and the second adds zero.
-        for _ in 1..chains.pushes[chain] {
-            theta[k] += 0.0;
-        }
+        add_step(&mut theta[k], chains.delta[chain], chains.pushes[chain]);
     }
 }
