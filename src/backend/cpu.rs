@@ -27,12 +27,13 @@ struct Batch {
     /// The ranges of joint states and the environments' spans.
     plan: summed::Plan,
     /// Counts shared by the entries only initial beliefs reach (`summed::Range::shared`):
-    /// per entry whether it shares, per joint action the shared count, and its chain this
-    /// step. `sharing` is off until a step with the reuse pass, and after any other step.
+    /// per entry whether it shares, and per joint action the shared count. `sharing` is off
+    /// until a step with the reuse pass, and after any other step.
     shares: Vec<bool>,
     shared_count: Vec<f32>,
-    shared: Vec<summed::Lead>,
     sharing: bool,
+    /// Per joint action, this step's chain of its common count (`summed::Step::leads`).
+    leads: Vec<summed::Lead>,
 }
 
 /// Entries of the initial support whose counts choose the shared ones (`common_counts`).
@@ -94,6 +95,11 @@ impl CpuBackend {
         let mut visits = std::mem::take(&mut self.visits);
         self.write_shared(&mut visits);
         self.visits = visits;
+        self.forget_shares();
+    }
+
+    /// Every entry counts on its own, in `visits`.
+    fn forget_shares(&mut self) {
         self.batch.shares.clear();
         self.batch.sharing = false;
     }
@@ -516,11 +522,9 @@ impl Backend for CpuBackend {
             states,
             RANGES_PER_THREAD * rayon::current_num_threads(),
         );
-        let initial: usize = self.batch.initial_by_action.iter().map(Vec::len).sum();
-        let share = counted
-            && form == UpdateForm::SemiGradient
-            && initial >= summed::MEMO_FROM * na
-            && !self.init.support.is_empty();
+        let lead =
+            form == UpdateForm::SemiGradient && summed::reuses(&self.batch.initial_by_action);
+        let share = lead && counted && !self.init.support.is_empty();
         if !share {
             self.stop_sharing();
         } else if !self.batch.sharing {
@@ -574,21 +578,22 @@ impl Backend for CpuBackend {
             initial_by_action: &self.batch.initial_by_action,
             spans: &self.batch.plan.spans,
             shared_start: &[],
-            shared: &[],
+            leads: &[],
         };
-        if share {
-            summed::leads(&step, &self.batch.shared_count, &mut self.batch.shared);
+        if lead {
+            let starts = share.then_some(&self.batch.shared_count[..]);
+            summed::leads(&step, starts, &mut self.batch.leads);
         }
         let step = summed::Step {
             shared_start: if share { &self.batch.shared_count } else { &[] },
-            shared: if share { &self.batch.shared } else { &[] },
+            leads: if lead { &self.batch.leads } else { &[] },
             ..step
         };
         parts
             .into_par_iter()
             .for_each(|(range, w)| summed::update_range(&step, range, w));
         if share {
-            for (a, lead) in self.batch.shared.iter().enumerate() {
+            for (a, lead) in self.batch.leads.iter().enumerate() {
                 if !self.batch.initial_by_action[a].is_empty() {
                     self.batch.shared_count[a] = lead.count;
                 }
@@ -608,8 +613,7 @@ impl Backend for CpuBackend {
     fn set_visits(&mut self, visits: &[f32]) {
         assert_eq!(visits.len(), self.theta.len(), "visits have J * U entries");
         self.visits = visits.to_vec();
-        self.batch.sharing = false;
-        self.batch.shares.clear();
+        self.forget_shares();
     }
 
     fn save_beliefs(&mut self) -> Vec<SparseBelief> {

@@ -45,9 +45,12 @@ pub(super) struct Step<'a> {
     /// Per environment, the first and last joint state it adds to (`Plan`).
     pub spans: &'a [(u32, u32)],
     /// Where the counts are shared (`Range::shared`): per joint action, the count of its
-    /// sharing entries before the step, and their chain (`leads`). Empty otherwise.
+    /// sharing entries before the step. Empty otherwise.
     pub shared_start: &'a [f32],
-    pub shared: &'a [Lead],
+    /// Under the semi-gradient form, with the reuse pass: per joint action, the chain of the
+    /// entries with its common count (the shared one; 0 where nothing is counted). Empty
+    /// otherwise.
+    pub leads: &'a [Lead],
 }
 
 /// One range's slices of theta, the sums and the counts (empty unless counted).
@@ -85,10 +88,6 @@ pub(super) struct Scratch {
     actions: Vec<u32>,
     /// Per joint action, the last memo entry found.
     last: Vec<Memo>,
-    /// Per joint action, the chain of its first entry in the reuse pass, worked out before it.
-    lead: Vec<Lead>,
-    /// Where a lead chain runs.
-    one: Chains,
     /// One environment's entries, their probabilities and step sizes (`additions`).
     ks: Vec<u32>,
     ps: Vec<f32>,
@@ -142,16 +141,24 @@ fn add_step(theta: &mut f32, delta: f32, pushes: u32) {
 }
 
 /// Per joint action with environments on the initial belief, the chain of the entries whose
-/// count is `starts[a]`.
-pub(super) fn leads(s: &Step, starts: &[f32], out: &mut Vec<Lead>) {
+/// count is `starts[a]` (`None`: nothing is counted, every start is 0).
+pub(super) fn leads(s: &Step, starts: Option<&[f32]>, out: &mut Vec<Lead>) {
     out.clear();
     out.resize(s.na, Lead::default());
     let mut one = Chains::default();
     for (a, envs) in s.initial_by_action.iter().enumerate() {
         if !envs.is_empty() {
-            out[a] = Lead::of(s, envs, starts[a], &mut one);
+            out[a] = Lead::of(s, envs, starts.map_or(0.0, |v| v[a]), &mut one);
         }
     }
+}
+
+/// Whether a step with these environments on the initial belief takes the reuse pass: with
+/// fewer than `MEMO_FROM` per joint action, the marking and the reuse cost more than they
+/// save, and every addition is made in one pass over the environments.
+pub(super) fn reuses(initial_by_action: &[Vec<u32>]) -> bool {
+    let initial: usize = initial_by_action.iter().map(Vec::len).sum();
+    initial >= MEMO_FROM * initial_by_action.len()
 }
 
 /// The initial beliefs' additions to entries no other belief reached, one chain per starting
@@ -240,7 +247,7 @@ const MEMO_SLOTS: usize = 256;
 /// The reuse pass visits each (state of the initial support, joint action) once, about what
 /// one environment on the initial belief adds per joint action: it pays from this many such
 /// environments per joint action on.
-pub(super) const MEMO_FROM: usize = 2;
+const MEMO_FROM: usize = 2;
 
 /// Adds each touched entry's step and clears its sums.
 fn apply(touched: &[u32], theta: &mut [f32], sum: &mut [f32], weight: &mut [f32]) {
@@ -304,13 +311,12 @@ impl Plan {
         let Plan { cost, cuts, spans } = self;
         cost.clear();
         cost.resize(states, 0);
-        let initial: usize = initial_by_action.iter().map(Vec::len).sum();
-        // The reuse pass visits each active joint action once per state; below `MEMO_FROM` every
+        // The reuse pass visits each active joint action once per state; without it every
         // environment on the initial belief adds to each state of the support.
-        let per_state = if initial < MEMO_FROM * initial_by_action.len() {
-            initial
-        } else {
+        let per_state = if reuses(initial_by_action) {
             initial_by_action.iter().filter(|v| !v.is_empty()).count()
+        } else {
+            initial_by_action.iter().map(Vec::len).sum()
         } as u32;
         if per_state > 0 {
             for &x in &init.support {
@@ -460,10 +466,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             .filter(meets)
             .map(|(e, _)| e as u32),
     );
-    let initial: usize = s.initial_by_action.iter().map(Vec::len).sum();
-    // With few environments on the initial belief, the marking and the reuse cost more than
-    // they save: every addition in one pass over the environments.
-    if initial < MEMO_FROM * na {
+    if !reuses(s.initial_by_action) {
         debug_assert!(
             shared.is_empty(),
             "counts are shared only with the reuse pass"
@@ -566,34 +569,11 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             .map(|(a, _)| a as u32),
     );
     // Most entries of an action share one count (those only initial beliefs ever reached:
-    // 99% on CMU* follow late in a run). So each action's first entry's chain is run before
-    // the walk, and every entry with its count is finished as it is met, in one pass over
-    // theta and the counts. The other entries go by the table, and each action's last key is
-    // tried before it.
+    // 99% on CMU* follow late in a run), and its chain was worked out before the step
+    // (`Step::leads`): those entries are finished as they are met. The other entries go by
+    // the table, and each action's last key is tried before it.
     w.last.clear();
     w.last.resize(na, Memo::default());
-    w.lead.clear();
-    w.lead.resize(na, Lead::default());
-    // With shared counts (`Range::shared`) those entries need no lead of the range's own.
-    if !soft && shared.is_empty() {
-        let mut open = w.actions.len();
-        for &x in support {
-            let row = (x as usize - lo) * na;
-            for &a in &w.actions {
-                let k = row + a as usize;
-                let lead = &mut w.lead[a as usize];
-                if lead.key != 0 || w.reached[k / 64] >> (k % 64) & 1 == 1 {
-                    continue;
-                }
-                let start = if counted { visits[k] } else { 0.0 };
-                *lead = Lead::of(s, &s.initial_by_action[a as usize], start, &mut w.one);
-                open -= 1;
-            }
-            if open == 0 {
-                break;
-            }
-        }
-    }
     for &x in support {
         let row = (x as usize - lo) * na;
         for &a in &w.actions {
@@ -603,7 +583,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                 continue;
             }
             if !shared.is_empty() {
-                let lead = &s.shared[a];
+                let lead = &s.leads[a];
                 // An entry whose own count is the shared one joins it.
                 if shared[k] || visits[k].to_bits() as u64 + 1 == lead.key {
                     if !shared[k] {
@@ -612,17 +592,13 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
                     add_step(&mut theta[k], lead.delta, lead.pushes);
                     continue;
                 }
-            }
-            let start = if counted { visits[k] } else { 0.0 };
-            let key = start.to_bits() as u64 + 1;
-            let lead = &w.lead[a];
-            if lead.key == key {
-                if counted {
-                    visits[k] = lead.count;
-                }
+            } else if !counted && let Some(lead) = s.leads.get(a) {
+                // Nothing counted: every entry starts at 0, the lead's start.
                 add_step(&mut theta[k], lead.delta, lead.pushes);
                 continue;
             }
+            let start = if counted { visits[k] } else { 0.0 };
+            let key = start.to_bits() as u64 + 1;
             let chain = if w.last[a].key == key && !soft {
                 w.last[a].chain
             } else {
