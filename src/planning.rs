@@ -22,7 +22,13 @@ pub fn value_iteration(game: &TeamGame, collisions: bool) -> Vec<f32> {
     let goal: Vec<bool> = (0..nx).map(|x| game.is_goal(&game.decode(x))).collect();
     let mut v = vec![0.0f64; nx];
     let mut q = vec![0.0f64; nx * na];
+    let mut w = vec![0.0f64; nx];
     for _ in 0..2000 {
+        // What reaching y is worth, read once per successor below.
+        w.par_iter_mut()
+            .enumerate()
+            .for_each(|(y, w)| *w = if goal[y] { GOAL_REWARD } else { gamma * v[y] });
+        let w = &w;
         q.par_chunks_mut(na).enumerate().for_each(|(x, row)| {
             if !valid[x] {
                 return;
@@ -30,8 +36,7 @@ pub fn value_iteration(game: &TeamGame, collisions: bool) -> Vec<f32> {
             let t = game.decode(x);
             for (u, qu) in row.iter_mut().enumerate() {
                 let mut s = 0.0;
-                let mut add =
-                    |y: usize, p: f64| s += p * if goal[y] { GOAL_REWARD } else { gamma * v[y] };
+                let mut add = |y: usize, p: f64| s += p * w[y];
                 *qu = if collisions && game.collides(&t, u) {
                     COLLISION_REWARD + gamma * v[x]
                 } else {

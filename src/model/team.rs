@@ -242,11 +242,28 @@ impl TeamGame {
     /// each other (no collision rule; `y` may put two robots in one cell).
     pub fn for_each_independent_move(&self, x: usize, u: usize, mut f: impl FnMut(usize, f64)) {
         let t = self.decode(x);
-        let ms: Vec<&Moves> = (0..self.robots)
-            .map(|i| self.robot_moves(t[i], self.action_of(u, i)))
-            .collect();
-        let lens: Vec<usize> = ms.iter().map(|m| m.len as usize).collect();
-        for_each_choice(&lens, |idx| {
+        if self.robots == 2 {
+            // The same terms in the same order as the general loop below (robot 0 fastest,
+            // `p` from 1.0), written out because value iteration spends its time here.
+            let m0 = self.robot_moves(t[0], self.action_of(u, 0));
+            let m1 = self.robot_moves(t[1], self.action_of(u, 1));
+            for j in 0..m1.len as usize {
+                for i in 0..m0.len as usize {
+                    let y = m0.to[i] as usize + m1.to[j] as usize * self.s1;
+                    f(y, 1.0 * m0.p[i] * m1.p[j]);
+                }
+            }
+            return;
+        }
+        // Fixed arrays: value iteration calls this for every joint state and action, thousands
+        // of times over, and two heap vectors a call were a fifth of its time.
+        let mut ms = [&self.moves[0]; MAX_ROBOTS];
+        let mut lens = [0usize; MAX_ROBOTS];
+        for i in 0..self.robots {
+            ms[i] = self.robot_moves(t[i], self.action_of(u, i));
+            lens[i] = ms[i].len as usize;
+        }
+        for_each_choice(&lens[..self.robots], |idx| {
             let (mut y, mut p, mut place) = (0, 1.0, 1);
             for i in 0..self.robots {
                 y += ms[i].to[idx[i]] as usize * place;
