@@ -132,6 +132,50 @@ impl KeyBits {
     }
 }
 
+/// A key's bits with their hash worked out beforehand, so that the hashing of a step's
+/// thousands of keys runs on every core and a map only compares (`KeyMap`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct HashedKey {
+    hash: u64,
+    bits: KeyBits,
+}
+
+impl HashedKey {
+    pub fn of(k: &BeliefKey) -> HashedKey {
+        let bits = KeyBits::of(k);
+        HashedKey {
+            hash: bits.hash64(),
+            bits,
+        }
+    }
+}
+
+impl std::hash::Hash for HashedKey {
+    fn hash<H: Hasher>(&self, h: &mut H) {
+        h.write_u64(self.hash);
+    }
+}
+
+/// Hands a `HashedKey`'s hash through.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Prehashed(u64);
+
+impl Hasher for Prehashed {
+    fn finish(&self) -> u64 {
+        // The multiplies of `hash64` mix the high bits best; the map also reads the low ones.
+        self.0 ^ (self.0 >> 32)
+    }
+    fn write(&mut self, _: &[u8]) {
+        unreachable!("only a HashedKey's hash is written")
+    }
+    fn write_u64(&mut self, x: u64) {
+        self.0 = x;
+    }
+}
+
+/// A map from keys whose hashes were worked out beforehand.
+pub type KeyMap<V> = HashMap<HashedKey, V, BuildHasherDefault<Prehashed>>;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Metric {

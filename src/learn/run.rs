@@ -3,14 +3,13 @@
 
 use super::policy::{self, Shared, Why};
 use crate::abap::bap::{self, JointSpace};
-use crate::abap::history::{BeliefKey, History, KeyBits, Play, Scratch};
+use crate::abap::history::{BeliefKey, HashedKey, History, KeyMap, Play, Scratch};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
-use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 /// Seconds per phase of `Envs::step`, summed over steps: where a step's time goes.
@@ -198,7 +197,9 @@ pub struct Envs {
     near: Vec<Vec<(u32, u64)>>,
     /// The nearest-play search's distinct queries: key -> query, each environment's query,
     /// and each query's answer.
-    first_of: HashMap<KeyBits, u32>,
+    first_of: KeyMap<u32>,
+    /// Each environment's key with its hash (worked out on every core).
+    hashed: Vec<HashedKey>,
     query_of: Vec<u32>,
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
@@ -250,7 +251,8 @@ impl Envs {
             q_next: vec![0.0; e * game.joint_actions],
             mask: vec![0; e * crate::backend::mask_words(game.joint_actions)],
             near: vec![Vec::new(); e],
-            first_of: HashMap::new(),
+            first_of: KeyMap::default(),
+            hashed: Vec::new(),
             query_of: Vec::new(),
             queries: Vec::new(),
             answers: Vec::new(),
@@ -314,6 +316,11 @@ impl Envs {
     /// a trace records it.
     fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool]) {
         let m = cfg.abap.m;
+        self.keys
+            .par_iter()
+            .with_min_len(256)
+            .map(HashedKey::of)
+            .collect_into_vec(&mut self.hashed);
         let (first, of, queries) = (&mut self.first_of, &mut self.query_of, &mut self.queries);
         first.clear();
         of.clear();
@@ -322,13 +329,13 @@ impl Envs {
         let needed = &mut self.needed;
         needed.clear();
         let in_d = &mut self.in_d;
-        for (e, k) in self.keys.iter().enumerate() {
+        for (e, k) in self.hashed.iter().enumerate() {
             if done[e] {
                 of.push(u32::MAX);
                 continue;
             }
             let n = queries.len() as u32;
-            let q = *first.entry(KeyBits::of(k)).or_insert(n);
+            let q = *first.entry(*k).or_insert(n);
             if q == n {
                 queries.push(e);
                 needed.push(false);
