@@ -13,6 +13,7 @@
 use super::{StepSize, UpdateForm};
 use crate::belief::sparse::{Initial, SparseBelief};
 use crate::prefetch::prefetch;
+use rayon::prelude::*;
 
 /// How many environments ahead the loops ask for a belief's entries: each belief is two
 /// allocations of its own, and its first read would otherwise wait on memory.
@@ -286,16 +287,26 @@ const BELIEF_ENTRY_COST: u32 = 8;
 /// meet it. The beliefs gather where the robots are, so ranges of equal width are not of equal
 /// work: one task would be left with most of the step. Where the cuts fall does not change the
 /// result (each entry lies in one range, which takes the environments in order), only how
-/// evenly the threads share it.
+/// evenly the threads share it, so the work is estimated per block of `PLAN_BLOCK` states:
+/// the plan runs on one core before the tasks, and a cost per state was a tenth of the update.
 #[derive(Debug, Default)]
 pub(super) struct Plan {
-    /// Per joint state, the update's work there.
+    /// Per block of joint states, the update's work there.
     cost: Vec<u32>,
+    /// Per block, how many states of the initial support it holds (the support is fixed, so
+    /// this is counted once).
+    support: Vec<u32>,
     /// The ranges' bounds, from 0 to the number of joint states.
     pub cuts: Vec<usize>,
     /// Per environment, the first and last joint state it adds to (empty: first > last).
     pub spans: Vec<(u32, u32)>,
 }
+
+/// Joint states per block of the plan's estimate.
+const PLAN_BLOCK: usize = 64;
+
+/// Environments per task of the plan's estimate.
+const PLAN_ENVS: usize = 1024;
 
 impl Plan {
     /// Plans a step over `states` joint states in at most `parts` ranges.
@@ -308,45 +319,69 @@ impl Plan {
         states: usize,
         parts: usize,
     ) {
-        let Plan { cost, cuts, spans } = self;
-        cost.clear();
-        cost.resize(states, 0);
+        let blocks = states.div_ceil(PLAN_BLOCK);
+        let Plan {
+            cost,
+            support,
+            cuts,
+            spans,
+        } = self;
+        if support.len() != blocks {
+            support.clear();
+            support.resize(blocks, 0);
+            for &x in &init.support {
+                support[x as usize / PLAN_BLOCK] += 1;
+            }
+        }
         // The reuse pass visits each active joint action once per state; without it every
-        // environment on the initial belief adds to each state of the support.
+        // environment on the initial belief adds to each state of the support. Every state
+        // costs a little (its rows are cleared and walked), so ranges stay finite.
         let per_state = if reuses(initial_by_action) {
             initial_by_action.iter().filter(|v| !v.is_empty()).count()
         } else {
             initial_by_action.iter().map(Vec::len).sum()
         } as u32;
-        if per_state > 0 {
-            for &x in &init.support {
-                cost[x as usize] = per_state;
-            }
-        }
-        spans.clear();
-        for (b, &c) in prev.iter().zip(coeff) {
-            spans.push(match (b.idx.first(), b.idx.last()) {
-                _ if c == 0.0 => (u32::MAX, 0),
-                _ if b.initial => (0, u32::MAX),
-                (Some(&first), Some(&last)) => (first, last),
-                _ => (u32::MAX, 0),
-            });
-            if c != 0.0 && !b.initial {
-                for &x in &b.idx {
-                    cost[x as usize] += BELIEF_ENTRY_COST;
+        cost.clear();
+        cost.extend((0..blocks).map(|k| {
+            let width = PLAN_BLOCK.min(states - k * PLAN_BLOCK) as u32;
+            support[k] * per_state + width
+        }));
+        // The beliefs' part on every core, in sums of integers (their order does not matter).
+        spans.resize(prev.len(), (u32::MAX, 0));
+        let parts_cost: Vec<Vec<u32>> = spans
+            .par_chunks_mut(PLAN_ENVS)
+            .zip(prev.par_chunks(PLAN_ENVS).zip(coeff.par_chunks(PLAN_ENVS)))
+            .map(|(spans, (prev, coeff))| {
+                let mut cost = vec![0u32; blocks];
+                for ((span, b), &c) in spans.iter_mut().zip(prev).zip(coeff) {
+                    *span = match (b.idx.first(), b.idx.last()) {
+                        _ if c == 0.0 => (u32::MAX, 0),
+                        _ if b.initial => (0, u32::MAX),
+                        (Some(&first), Some(&last)) => (first, last),
+                        _ => (u32::MAX, 0),
+                    };
+                    if c != 0.0 && !b.initial {
+                        for &x in &b.idx {
+                            cost[x as usize / PLAN_BLOCK] += BELIEF_ENTRY_COST;
+                        }
+                    }
                 }
-            }
+                cost
+            })
+            .collect();
+        for part in &parts_cost {
+            cost.iter_mut().zip(part).for_each(|(c, p)| *c += p);
         }
-        let total: u64 = cost.iter().map(|&c| c as u64).sum::<u64>() + states as u64;
-        let parts = parts.clamp(1, states.max(1)) as u64;
+        let total: u64 = cost.iter().map(|&c| c as u64).sum();
+        let parts = parts.clamp(1, blocks.max(1)) as u64;
         cuts.clear();
         cuts.push(0);
         let mut acc = 0u64;
-        for (x, &c) in cost.iter().enumerate() {
-            // Every state costs a little (its rows are cleared and walked), so ranges stay finite.
-            acc += c as u64 + 1;
-            if acc * parts >= total * cuts.len() as u64 && x + 1 < states {
-                cuts.push(x + 1);
+        for (k, &c) in cost.iter().enumerate() {
+            acc += c as u64;
+            let end = ((k + 1) * PLAN_BLOCK).min(states);
+            if acc * parts >= total * cuts.len() as u64 && end < states {
+                cuts.push(end);
             }
         }
         cuts.push(states);
