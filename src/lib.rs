@@ -6,6 +6,7 @@ pub mod backend;
 pub mod belief;
 pub mod checkpoint;
 pub mod config;
+pub mod cpu_time;
 pub mod error;
 pub mod experiment;
 pub mod footprint;

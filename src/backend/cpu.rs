@@ -351,24 +351,35 @@ impl CpuBackend {
     fn q_of(&self, beliefs: &[SparseBelief], out: &mut [f32]) {
         let na = self.game.joint_actions;
         // The initial belief spans nearly every joint state and is the same in every
-        // environment: its Q is summed once (in the same order, so bit for bit the same).
-        let initial = beliefs.iter().any(|b| b.initial).then(|| {
-            let mut q = vec![0.0; na];
-            self.q_one(
-                &SparseBelief {
-                    initial: true,
-                    ..Default::default()
-                },
-                &mut q,
-            );
-            q
-        });
-        out.par_chunks_mut(na)
-            .zip(beliefs.par_iter())
-            .for_each(|(q, b)| match (&initial, b.initial) {
-                (Some(qi), true) => q.copy_from_slice(qi),
-                _ => self.q_one(b, q),
-            });
+        // environment: its Q is summed once (in the same order, so bit for bit the same), on
+        // one core while the other beliefs' run on the rest.
+        let initial = beliefs.iter().any(|b| b.initial);
+        let (init_q, ()) = rayon::join(
+            || {
+                initial.then(|| {
+                    let mut q = vec![0.0; na];
+                    self.q_one(
+                        &SparseBelief {
+                            initial: true,
+                            ..Default::default()
+                        },
+                        &mut q,
+                    );
+                    q
+                })
+            },
+            || {
+                out.par_chunks_mut(na)
+                    .zip(beliefs.par_iter())
+                    .filter(|(_, b)| !b.initial)
+                    .for_each(|(q, b)| self.q_one(b, q))
+            },
+        );
+        if let Some(qi) = init_q {
+            for (q, _) in out.chunks_mut(na).zip(beliefs).filter(|(_, b)| b.initial) {
+                q.copy_from_slice(&qi);
+            }
+        }
     }
 
     fn q_one(&self, b: &SparseBelief, q: &mut [f32]) {
@@ -456,9 +467,10 @@ impl Backend for CpuBackend {
         self.q_of(&self.beliefs, q);
         let na = self.game.joint_actions;
         let w = crate::backend::mask_words(na);
-        for (qe, me) in q.chunks(na).zip(mask.chunks_mut(w)) {
-            crate::backend::delta_optimal(qe, delta, me);
-        }
+        q.par_chunks(na)
+            .zip(mask.par_chunks_mut(w))
+            .with_min_len(256)
+            .for_each(|(qe, me)| crate::backend::delta_optimal(qe, delta, me));
         if let Some(out) = keys {
             out.par_iter_mut()
                 .zip(self.beliefs.par_iter())

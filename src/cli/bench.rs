@@ -374,6 +374,19 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "history_insert": share(steps.insert),
                     "learn": share(steps.learn), "resets": share(steps.resets),
                 });
+                // CPU seconds over wall seconds: a phase that leaves cores idle reads below
+                // the thread count.
+                let busy = |cpu: f64, wall: f64| if wall > 0.0 { cpu / wall } else { 0.0 };
+                let cpu = &steps.cpu;
+                let cores_busy = json!({
+                    "observe": busy(cpu.observe, steps.observe),
+                    "search": busy(cpu.search, steps.search),
+                    "choose": busy(cpu.choose, steps.choose),
+                    "dynamics": busy(cpu.dynamics, steps.dynamics),
+                    "filter": busy(cpu.filter, steps.filter),
+                    "learn": busy(cpu.learn, steps.learn),
+                    "resets": busy(cpu.resets, steps.resets),
+                });
                 let kernels = match dev {
                     Device::Gpu(g) => kernel_rates(g, &game, e),
                     Device::Cpu => Value::Null,
@@ -387,6 +400,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "searches_per_env_step": steps.searches / n.max(1.0),
                     "search_us_per_search": 1e6 * steps.search / steps.searches.max(1.0),
                     "train_phases_env_steps_per_s": train_phases,
+                    "train_phases_cores_busy": cores_busy,
                     "no_coord_train_step_env_steps_per_s": no_coord,
                     "belief_q_env_steps_per_s": belief_q,
                     "phases_env_steps_per_s": phase,

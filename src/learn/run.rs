@@ -36,6 +36,35 @@ pub struct Phases {
     /// Not seconds: the nearest-play searches made (one per distinct key whose plays a rule
     /// reads), so that the search's time can be read per search.
     pub searches: f64,
+    /// The process's CPU seconds in each phase (`insert` runs inside `filter`).
+    pub cpu: PhaseCpu,
+}
+
+/// CPU seconds per phase of `Envs::step`, on all threads: over the phase's wall seconds, the
+/// cores it kept busy.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PhaseCpu {
+    pub observe: f64,
+    pub search: f64,
+    pub choose: f64,
+    pub dynamics: f64,
+    pub filter: f64,
+    pub learn: f64,
+    pub resets: f64,
+}
+
+impl PhaseCpu {
+    fn since(&self, before: &PhaseCpu) -> PhaseCpu {
+        PhaseCpu {
+            observe: self.observe - before.observe,
+            search: self.search - before.search,
+            choose: self.choose - before.choose,
+            dynamics: self.dynamics - before.dynamics,
+            filter: self.filter - before.filter,
+            learn: self.learn - before.learn,
+            resets: self.resets - before.resets,
+        }
+    }
 }
 
 impl Phases {
@@ -51,6 +80,7 @@ impl Phases {
             learn: self.learn - before.learn,
             resets: self.resets - before.resets,
             searches: self.searches - before.searches,
+            cpu: self.cpu.since(&before.cpu),
         }
     }
 }
@@ -164,11 +194,27 @@ fn choose_in_turn(
     lists.into_iter().flatten().collect()
 }
 
-/// Adds the seconds since `clock` to `phase` and restarts the clock.
-fn lap(clock: &mut std::time::Instant, phase: &mut f64) {
-    let now = std::time::Instant::now();
-    *phase += (now - *clock).as_secs_f64();
-    *clock = now;
+/// The wall clock and the process's CPU clock at the start of a phase.
+struct Clock {
+    wall: std::time::Instant,
+    cpu: f64,
+}
+
+impl Clock {
+    fn start() -> Clock {
+        Clock {
+            wall: std::time::Instant::now(),
+            cpu: crate::cpu_time::process_seconds(),
+        }
+    }
+
+    /// Adds the wall and CPU seconds since the last lap to a phase's, and starts the next.
+    fn lap(&mut self, wall: &mut f64, cpu: &mut f64) {
+        let next = Clock::start();
+        *wall += (next.wall - self.wall).as_secs_f64();
+        *cpu += next.cpu - self.cpu;
+        *self = next;
+    }
 }
 
 /// One step's totals over the environments.
@@ -405,7 +451,7 @@ impl Envs {
         let na = self.game.joint_actions;
         let e_count = self.len();
         let use_history = team.uses_history();
-        let mut clock = std::time::Instant::now();
+        let mut clock = Clock::start();
         self.backend.observe(
             delta,
             &mut self.q,
@@ -418,11 +464,11 @@ impl Envs {
         // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
-        lap(&mut clock, &mut self.phases.observe);
+        clock.lap(&mut self.phases.observe, &mut self.phases.cpu.observe);
         if use_history {
             self.nearest_plays(history, cfg, done);
         }
-        lap(&mut clock, &mut self.phases.search);
+        clock.lap(&mut self.phases.search, &mut self.phases.cpu.search);
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
         let mut totals = StepTotals::default();
         if self.record {
@@ -492,7 +538,7 @@ impl Envs {
                 })
                 .sum();
         }
-        lap(&mut clock, &mut self.phases.choose);
+        clock.lap(&mut self.phases.choose, &mut self.phases.cpu.choose);
         // The true dynamics and the observations.
         let n = self.game.robots;
         let game = &self.game;
@@ -530,7 +576,7 @@ impl Envs {
             totals.collisions += self.collided[e] as u64;
             totals.goals += self.last_goal[e] as u64;
         }
-        lap(&mut clock, &mut self.phases.dynamics);
+        clock.lap(&mut self.phases.dynamics, &mut self.phases.cpu.dynamics);
         // The plays enter the history beside the filter: the insertions are serial, and the
         // two share nothing, so neither result depends on the other.
         let (keys, actions) = (&self.keys, &self.actions);
@@ -562,7 +608,7 @@ impl Envs {
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }
-        lap(&mut clock, &mut self.phases.filter);
+        clock.lap(&mut self.phases.filter, &mut self.phases.cpu.filter);
         if learn {
             finite(&self.q_next, na, done, t, "Q-value of the next belief")?;
             let step = cfg.step_size(t);
@@ -594,7 +640,7 @@ impl Envs {
             };
             self.backend.learn(form, step, &self.actions, coeff, target);
         }
-        lap(&mut clock, &mut self.phases.learn);
+        clock.lap(&mut self.phases.learn, &mut self.phases.cpu.learn);
         // A goal ends the episode; in learning, so does `learn.episode_limit` steps without one
         // (a time limit, not a terminal state: that step's target bootstrapped as usual).
         let limit = if learn { cfg.learn.episode_limit } else { 0 };
@@ -612,7 +658,7 @@ impl Envs {
         if !ends.is_empty() {
             self.reset(&ends);
         }
-        lap(&mut clock, &mut self.phases.resets);
+        clock.lap(&mut self.phases.resets, &mut self.phases.cpu.resets);
         Ok(totals)
     }
 }

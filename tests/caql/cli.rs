@@ -647,3 +647,50 @@ fn bad_team_rules_are_refused_with_the_key() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("\"method\":\"fixed+caql\""), "{out}");
 }
+
+/// The bench's phases add up to its step and say how many cores each kept busy: a phase
+/// figure lost, or a CPU clock that reads nothing, fails here.
+#[test]
+fn bench_reports_each_phase_and_its_busy_cores() {
+    let (code, out, err) = caql(&[
+        "--quiet",
+        "--json",
+        "--backend",
+        "cpu",
+        "bench",
+        "--scenarios",
+        "isr",
+        "--envs",
+        "64",
+        "--seconds",
+        "0.2",
+        "--at",
+        "256",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let threads = doc["machine"]["threads"].as_f64().unwrap();
+    let row = &doc["rows"][0];
+    let rates = &row["train_phases_env_steps_per_s"];
+    let busy = &row["train_phases_cores_busy"];
+    let phases = [
+        "observe", "search", "choose", "dynamics", "filter", "learn", "resets",
+    ];
+    // Each phase alone is faster than the whole step, and together they are the step.
+    let step = row["train_step_env_steps_per_s"].as_f64().unwrap();
+    let per_env_step: f64 = phases
+        .iter()
+        .map(|p| 1.0 / rates[p].as_f64().unwrap())
+        .sum();
+    assert!(
+        (per_env_step * step - 1.0).abs() < 0.2,
+        "phases {per_env_step} s per env-step against a step of {step} env-steps/s"
+    );
+    for p in ["search", "filter", "learn"] {
+        let b = busy[p].as_f64().unwrap();
+        assert!(
+            b > 0.05 && b < threads + 0.5,
+            "{p} kept {b} cores busy on {threads} threads"
+        );
+    }
+}
