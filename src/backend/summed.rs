@@ -288,7 +288,8 @@ const BELIEF_ENTRY_COST: u32 = 8;
 /// work: one task would be left with most of the step. Where the cuts fall does not change the
 /// result (each entry lies in one range, which takes the environments in order), only how
 /// evenly the threads share it, so the work is estimated per block of `PLAN_BLOCK` states:
-/// the plan runs on one core before the tasks, and a cost per state was a tenth of the update.
+/// the plan runs before the tasks, and a cost per state, on one core, was a tenth of the
+/// update.
 #[derive(Debug, Default)]
 pub(super) struct Plan {
     /// Per block of joint states, the update's work there.
