@@ -367,26 +367,26 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 let no_coord = no_coord.rate;
                 // Env-steps per second of each phase alone.
                 let share = |x: f64| if x > 0.0 { n / x } else { 0.0 };
-                let abap = share(steps.search);
-                let train_phases = json!({
-                    "observe": share(steps.observe), "search": abap, "choose": share(steps.choose),
-                    "dynamics": share(steps.dynamics), "filter": share(steps.filter),
-                    "history_insert": share(steps.insert),
-                    "learn": share(steps.learn), "resets": share(steps.resets),
-                });
+                let abap = share(steps.wall.search);
+                let mut train_phases: serde_json::Map<String, Value> = steps
+                    .wall
+                    .named()
+                    .into_iter()
+                    .map(|(k, w)| (k.to_string(), share(w).into()))
+                    .collect();
+                train_phases.insert("history_insert".into(), share(steps.insert).into());
                 // CPU seconds over wall seconds: a phase that leaves cores idle reads below
                 // the thread count.
-                let busy = |cpu: f64, wall: f64| if wall > 0.0 { cpu / wall } else { 0.0 };
-                let cpu = &steps.cpu;
-                let cores_busy = json!({
-                    "observe": busy(cpu.observe, steps.observe),
-                    "search": busy(cpu.search, steps.search),
-                    "choose": busy(cpu.choose, steps.choose),
-                    "dynamics": busy(cpu.dynamics, steps.dynamics),
-                    "filter": busy(cpu.filter, steps.filter),
-                    "learn": busy(cpu.learn, steps.learn),
-                    "resets": busy(cpu.resets, steps.resets),
-                });
+                let cores_busy: serde_json::Map<String, Value> = steps
+                    .wall
+                    .named()
+                    .into_iter()
+                    .zip(steps.cpu.named())
+                    .map(|((k, wall), (_, cpu))| {
+                        let busy = if wall > 0.0 { cpu / wall } else { 0.0 };
+                        (k.to_string(), busy.into())
+                    })
+                    .collect();
                 let kernels = match dev {
                     Device::Gpu(g) => kernel_rates(g, &game, e),
                     Device::Cpu => Value::Null,
@@ -398,7 +398,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "delta": caql.delta,
                     "abap_search_env_steps_per_s": abap,
                     "searches_per_env_step": steps.searches / n.max(1.0),
-                    "search_us_per_search": 1e6 * steps.search / steps.searches.max(1.0),
+                    "search_us_per_search": 1e6 * steps.wall.search / steps.searches.max(1.0),
                     "train_phases_env_steps_per_s": train_phases,
                     "train_phases_cores_busy": cores_busy,
                     "no_coord_train_step_env_steps_per_s": no_coord,

@@ -12,9 +12,9 @@ use crate::rng::Stream;
 use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
 
-/// Seconds per phase of `Envs::step`, summed over steps: where a step's time goes.
+/// Seconds per phase of `Envs::step`, summed over steps, on one clock.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct Phases {
+pub struct PhaseTimes {
     /// The backend's Q-values, D_t and belief keys of the current beliefs.
     pub observe: f64,
     /// ABAP's nearest-play search.
@@ -26,36 +26,28 @@ pub struct Phases {
     /// The belief filter (and the next beliefs' Q-values when learning), with the plays
     /// entering the history beside it.
     pub filter: f64,
-    /// The plays entering the history: serial, and beside the filter, so inside `filter`'s
-    /// time rather than added to it (it takes a core from the filter while it runs).
-    pub insert: f64,
     /// The theta update.
     pub learn: f64,
     /// The episodes' ends and resets.
     pub resets: f64,
-    /// Not seconds: the nearest-play searches made (one per distinct key whose plays a rule
-    /// reads), so that the search's time can be read per search.
-    pub searches: f64,
-    /// The process's CPU seconds in each phase (`insert` runs inside `filter`).
-    pub cpu: PhaseCpu,
 }
 
-/// CPU seconds per phase of `Envs::step`, on all threads: over the phase's wall seconds, the
-/// cores it kept busy.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct PhaseCpu {
-    pub observe: f64,
-    pub search: f64,
-    pub choose: f64,
-    pub dynamics: f64,
-    pub filter: f64,
-    pub learn: f64,
-    pub resets: f64,
-}
+impl PhaseTimes {
+    /// The phases in step order, by the names `caql bench` gives them.
+    pub fn named(&self) -> [(&'static str, f64); 7] {
+        [
+            ("observe", self.observe),
+            ("search", self.search),
+            ("choose", self.choose),
+            ("dynamics", self.dynamics),
+            ("filter", self.filter),
+            ("learn", self.learn),
+            ("resets", self.resets),
+        ]
+    }
 
-impl PhaseCpu {
-    fn since(&self, before: &PhaseCpu) -> PhaseCpu {
-        PhaseCpu {
+    fn since(&self, before: &PhaseTimes) -> PhaseTimes {
+        PhaseTimes {
             observe: self.observe - before.observe,
             search: self.search - before.search,
             choose: self.choose - before.choose,
@@ -67,20 +59,29 @@ impl PhaseCpu {
     }
 }
 
+/// Where a step's time goes: each phase of `Envs::step` on the wall clock and on the
+/// process's CPU clock (all threads: over the wall seconds, the cores it kept busy).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Phases {
+    pub wall: PhaseTimes,
+    pub cpu: PhaseTimes,
+    /// Wall seconds of the plays entering the history: serial, and beside the filter, so
+    /// inside `filter`'s time rather than added to it (it takes a core from the filter while
+    /// it runs).
+    pub insert: f64,
+    /// Not seconds: the nearest-play searches made (one per distinct key whose plays a rule
+    /// reads), so that the search's time can be read per search.
+    pub searches: f64,
+}
+
 impl Phases {
     /// `self - before`, phase by phase.
     pub fn since(&self, before: &Phases) -> Phases {
         Phases {
-            observe: self.observe - before.observe,
-            search: self.search - before.search,
-            choose: self.choose - before.choose,
-            dynamics: self.dynamics - before.dynamics,
-            filter: self.filter - before.filter,
-            insert: self.insert - before.insert,
-            learn: self.learn - before.learn,
-            resets: self.resets - before.resets,
-            searches: self.searches - before.searches,
+            wall: self.wall.since(&before.wall),
             cpu: self.cpu.since(&before.cpu),
+            insert: self.insert - before.insert,
+            searches: self.searches - before.searches,
         }
     }
 }
@@ -464,11 +465,11 @@ impl Envs {
         // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
-        clock.lap(&mut self.phases.observe, &mut self.phases.cpu.observe);
+        clock.lap(&mut self.phases.wall.observe, &mut self.phases.cpu.observe);
         if use_history {
             self.nearest_plays(history, cfg, done);
         }
-        clock.lap(&mut self.phases.search, &mut self.phases.cpu.search);
+        clock.lap(&mut self.phases.wall.search, &mut self.phases.cpu.search);
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
         let mut totals = StepTotals::default();
         if self.record {
@@ -538,7 +539,7 @@ impl Envs {
                 })
                 .sum();
         }
-        clock.lap(&mut self.phases.choose, &mut self.phases.cpu.choose);
+        clock.lap(&mut self.phases.wall.choose, &mut self.phases.cpu.choose);
         // The true dynamics and the observations.
         let n = self.game.robots;
         let game = &self.game;
@@ -576,7 +577,10 @@ impl Envs {
             totals.collisions += self.collided[e] as u64;
             totals.goals += self.last_goal[e] as u64;
         }
-        clock.lap(&mut self.phases.dynamics, &mut self.phases.cpu.dynamics);
+        clock.lap(
+            &mut self.phases.wall.dynamics,
+            &mut self.phases.cpu.dynamics,
+        );
         // The plays enter the history beside the filter: the insertions are serial, and the
         // two share nothing, so neither result depends on the other.
         let (keys, actions) = (&self.keys, &self.actions);
@@ -608,7 +612,7 @@ impl Envs {
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }
-        clock.lap(&mut self.phases.filter, &mut self.phases.cpu.filter);
+        clock.lap(&mut self.phases.wall.filter, &mut self.phases.cpu.filter);
         if learn {
             finite(&self.q_next, na, done, t, "Q-value of the next belief")?;
             let step = cfg.step_size(t);
@@ -640,7 +644,7 @@ impl Envs {
             };
             self.backend.learn(form, step, &self.actions, coeff, target);
         }
-        clock.lap(&mut self.phases.learn, &mut self.phases.cpu.learn);
+        clock.lap(&mut self.phases.wall.learn, &mut self.phases.cpu.learn);
         // A goal ends the episode; in learning, so does `learn.episode_limit` steps without one
         // (a time limit, not a terminal state: that step's target bootstrapped as usual).
         let limit = if learn { cfg.learn.episode_limit } else { 0 };
@@ -658,7 +662,7 @@ impl Envs {
         if !ends.is_empty() {
             self.reset(&ends);
         }
-        clock.lap(&mut self.phases.resets, &mut self.phases.cpu.resets);
+        clock.lap(&mut self.phases.wall.resets, &mut self.phases.cpu.resets);
         Ok(totals)
     }
 }

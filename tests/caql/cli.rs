@@ -12,6 +12,24 @@ pub(super) fn caql(args: &[&str]) -> (i32, String, String) {
     )
 }
 
+/// `caql bench` on the CPU backend and ISR\*, quiet, with `extra` after the sizes.
+fn cpu_bench_isr(envs: &str, seconds: &str, extra: &[&str]) -> (i32, String, String) {
+    let mut args = vec![
+        "--quiet",
+        "--backend",
+        "cpu",
+        "bench",
+        "--scenarios",
+        "isr",
+        "--envs",
+        envs,
+        "--seconds",
+        seconds,
+    ];
+    args.extend_from_slice(extra);
+    caql(&args)
+}
+
 #[test]
 fn bad_input_exits_2_with_one_line() {
     let dir = std::env::temp_dir().join(format!("caql-cli-{}", std::process::id()));
@@ -490,21 +508,9 @@ fn writes_touch_only_their_target() {
         sweep_out.display()
     );
     let bench = |out: &std::path::Path, extra: &[&str]| {
-        let mut args = vec![
-            "--quiet",
-            "--backend",
-            "cpu",
-            "bench",
-            "--scenarios",
-            "isr",
-            "--envs",
-            "1",
-            "--seconds",
-            "0.01",
-        ];
-        args.extend_from_slice(extra);
+        let mut args = extra.to_vec();
         args.extend(["-o", out.to_str().unwrap()]);
-        caql(&args)
+        cpu_bench_isr("1", "0.01", &args)
     };
     let (code, _, err) = bench(&target, &["--at", "64"]);
     assert_eq!(code, 0, "{err}");
@@ -652,21 +658,7 @@ fn bad_team_rules_are_refused_with_the_key() {
 /// figure lost, or a CPU clock that reads nothing, fails here.
 #[test]
 fn bench_reports_each_phase_and_its_busy_cores() {
-    let (code, out, err) = caql(&[
-        "--quiet",
-        "--json",
-        "--backend",
-        "cpu",
-        "bench",
-        "--scenarios",
-        "isr",
-        "--envs",
-        "64",
-        "--seconds",
-        "0.2",
-        "--at",
-        "256",
-    ]);
+    let (code, out, err) = cpu_bench_isr("64", "0.2", &["--at", "256", "--json"]);
     assert_eq!(code, 0, "{err}");
     let doc: serde_json::Value = serde_json::from_str(&out).unwrap();
     let threads = doc["machine"]["threads"].as_f64().unwrap();
