@@ -106,6 +106,14 @@ impl BeliefKey {
             })
     }
 
+    /// Where the key's search will read: its most probable state, then the probability there.
+    /// Queries searched in this order walk the same posting lists and measure the same plays
+    /// one after another, which then stay in the cache.
+    pub fn search_place(&self) -> u64 {
+        let (x, p) = self.mode();
+        (x as u64) << 32 | p.to_bits() as u64
+    }
+
     pub fn get(&self, x: u32) -> f32 {
         match self.idx[..self.len as usize].binary_search(&x) {
             Ok(i) => self.p[i],

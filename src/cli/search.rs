@@ -34,11 +34,21 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
         plays[..cut].iter().for_each(|p| before.push(*p));
         let history = &before;
         let mut seen = HashSet::new();
-        let queries: Vec<_> = plays[cut..]
+        let arrived: Vec<_> = plays[cut..]
             .iter()
             .map(|p| p.key)
             .filter(|k| seen.insert(KeyBits::of(k)))
             .collect();
+        // Searched in training's order; in the order they arrived, only to show what it gains.
+        let mut queries = arrived.clone();
+        queries.sort_by_key(|k| k.search_place());
+        let one_arrived = timed(seconds, || {
+            let mut w = Scratch::default();
+            arrived
+                .iter()
+                .map(|q| history.nearest_in(q, m, &mut w).len())
+                .sum()
+        });
         let one = timed(seconds, || {
             let mut w = Scratch::default();
             queries
@@ -91,6 +101,7 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
             "queries_per_s_one_thread": queries.len() as f64 / one,
             "queries_per_s_all_threads": queries.len() as f64 / all,
             "us_per_query_one_thread": 1e6 * one / queries.len() as f64,
+            "us_per_query_one_thread_in_arrival_order": 1e6 * one_arrived / queries.len() as f64,
             "us_per_query_asked_again": 1e6 * (twice - one).max(0.0) / queries.len() as f64,
             "per_query": per_query(&w.counts),
             "threads": rayon::current_num_threads(),
@@ -133,7 +144,7 @@ pub fn describe(row: &Value) -> String {
     let q = |k: &str| row["per_query"][k].as_f64().unwrap_or(0.0);
     let m = row["m"].as_f64().unwrap_or(0.0);
     format!(
-        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread ({:.2} us a query, {:.2} asked again at once), {:.0} on {}; {:.0} plays/s entering the history; per query {:.1} postings walked, {:.1} plays met, {:.1} keys read in full",
+        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread ({:.2} us a query, {:.2} asked again at once, {:.2} in the order they arrived), {:.0} on {}; {:.0} plays/s entering the history; per query {:.1} postings walked, {:.1} plays met, {:.1} keys read in full",
         row["plays"],
         row["m"],
         row["newest"],
@@ -141,6 +152,9 @@ pub fn describe(row: &Value) -> String {
         row["queries_per_s_one_thread"].as_f64().unwrap_or(0.0),
         row["us_per_query_one_thread"].as_f64().unwrap_or(0.0),
         row["us_per_query_asked_again"].as_f64().unwrap_or(0.0),
+        row["us_per_query_one_thread_in_arrival_order"]
+            .as_f64()
+            .unwrap_or(0.0),
         row["queries_per_s_all_threads"].as_f64().unwrap_or(0.0),
         row["threads"],
         row["inserts_per_s"].as_f64().unwrap_or(0.0),

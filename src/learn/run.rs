@@ -251,6 +251,9 @@ pub struct Envs {
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
     answers: Vec<Vec<(u32, u64)>>,
+    /// The queries searched, in the order they are searched, and their answers in that order.
+    search_order: Vec<u32>,
+    found: Vec<Vec<(u32, u64)>>,
     /// Per distinct query: whether some environment asking it reads the answer.
     needed: Vec<bool>,
     /// One environment's D_t, unpacked (`abap.product`).
@@ -303,6 +306,8 @@ impl Envs {
             query_of: Vec::new(),
             queries: Vec::new(),
             answers: Vec::new(),
+            search_order: Vec::new(),
+            found: Vec::new(),
             needed: Vec::new(),
             in_d: Vec::new(),
             scratch: Mutex::new(Vec::new()),
@@ -401,23 +406,34 @@ impl Envs {
         }
         let keys = &self.keys;
         self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
+        // Searched by `search_place`, not in environment order: on a saved CMU* history that
+        // is a quarter faster on two threads. Each answer depends on its key alone.
+        let order = &mut self.search_order;
+        order.clear();
+        order.extend((0..queries.len() as u32).filter(|&q| needed[q as usize]));
+        order.sort_unstable_by_key(|&q| (keys[queries[q as usize]].search_place(), q));
         self.answers.resize_with(queries.len(), Vec::new);
         self.answers[..queries.len()]
+            .iter_mut()
+            .for_each(Vec::clear);
+        self.found.resize_with(order.len(), Vec::new);
+        self.found[..order.len()]
             .par_iter_mut()
-            .zip(queries.par_iter().zip(needed.par_iter()))
+            .zip(order.par_iter())
             .for_each_init(
                 || Lent::from(&self.scratch),
-                |w, (out, (&e, &needed))| {
+                |w, (out, &q)| {
                     out.clear();
-                    if !needed {
-                        return;
-                    }
-                    out.extend(history.nearest_in(&keys[e], m, w).into_iter().map(|n| {
+                    let near = history.nearest_in(&keys[queries[q as usize]], m, w);
+                    out.extend(near.into_iter().map(|n| {
                         let p = history.play(n.slot);
                         (p.action, p.time)
                     }));
                 },
             );
+        for (found, &q) in self.found.iter_mut().zip(order.iter()) {
+            std::mem::swap(&mut self.answers[q as usize], found);
+        }
         for (e, &q) in of.iter().enumerate() {
             self.near[e].clear();
             if q != u32::MAX {
