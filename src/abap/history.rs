@@ -342,6 +342,8 @@ pub struct Scratch {
     touched: Vec<bool>,
     list: Vec<u32>,
     cand: Vec<(f64, u32)>,
+    /// The m plays met of smallest partial bound (`upper_bound`).
+    top: Vec<(f64, u32)>,
     values: Vec<f64>,
     /// Per play met: its part of `s` so far, and its terms on the states walked.
     acc: Vec<(f64, f64)>,
@@ -1030,17 +1032,23 @@ impl History {
     /// than the partial sums while few lists are walked.
     fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
         w.counts.bounds += 1;
-        w.cand.clear();
-        w.cand.extend(
-            w.list
-                .iter()
-                .map(|&s| (qn + self.norms[s as usize] - 2.0 * w.acc[s as usize].0, s)),
-        );
-        w.cand
-            .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
-        w.cand[..m].iter().for_each(|&(_, s)| self.prefetch_key(s));
-        w.cand[..m]
-            .iter()
+        // The m smallest, kept in order as they come: most plays fail the first comparison,
+        // where selecting from all of them would move every one.
+        let top = &mut w.top;
+        top.clear();
+        for &s in &w.list {
+            let v = qn + self.norms[s as usize] - 2.0 * w.acc[s as usize].0;
+            if top.len() == m {
+                if v >= top[m - 1].0 {
+                    continue;
+                }
+                top.pop();
+            }
+            let at = top.partition_point(|t| t.0 <= v);
+            top.insert(at, (v, s));
+        }
+        top.iter().for_each(|&(_, s)| self.prefetch_key(s));
+        top.iter()
             .map(|&(_, s)| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
             .fold(0.0, f64::max)
     }
