@@ -251,8 +251,9 @@ pub struct Envs {
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
     answers: Vec<Vec<(u32, u64)>>,
-    /// The queries searched, in the order they are searched, and their answers in that order.
-    search_order: Vec<u32>,
+    /// The queries searched (place, query), in the order they are searched, and their
+    /// answers in that order.
+    search_order: Vec<(u64, u32)>,
     found: Vec<Vec<(u32, u64)>>,
     /// Per distinct query: whether some environment asking it reads the answer.
     needed: Vec<bool>,
@@ -408,10 +409,15 @@ impl Envs {
         self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
         // Searched by `search_place`, not in environment order: on a saved CMU* history that
         // is a quarter faster on two threads. Each answer depends on its key alone.
+        // Each place is worked out once, not at every comparison of the sort (serial work).
         let order = &mut self.search_order;
         order.clear();
-        order.extend((0..queries.len() as u32).filter(|&q| needed[q as usize]));
-        order.sort_unstable_by_key(|&q| (keys[queries[q as usize]].search_place(), q));
+        order.extend(
+            (0..queries.len() as u32)
+                .filter(|&q| needed[q as usize])
+                .map(|q| (keys[queries[q as usize]].search_place(), q)),
+        );
+        order.sort_unstable();
         self.answers.resize_with(queries.len(), Vec::new);
         self.answers[..queries.len()]
             .iter_mut()
@@ -422,7 +428,7 @@ impl Envs {
             .zip(order.par_iter())
             .for_each_init(
                 || Lent::from(&self.scratch),
-                |w, (out, &q)| {
+                |w, (out, &(_, q))| {
                     out.clear();
                     let near = history.nearest_in(&keys[queries[q as usize]], m, w);
                     out.extend(near.into_iter().map(|n| {
@@ -431,7 +437,7 @@ impl Envs {
                     }));
                 },
             );
-        for (found, &q) in self.found.iter_mut().zip(order.iter()) {
+        for (found, &(_, q)) in self.found.iter_mut().zip(order.iter()) {
             std::mem::swap(&mut self.answers[q as usize], found);
         }
         for (e, &q) in of.iter().enumerate() {
