@@ -5,7 +5,7 @@
 
 use super::eval::load_run;
 use anyhow::Result;
-use caql::abap::history::{History, KeyBits, Scratch, SearchCounts};
+use caql::abap::history::{BeliefKey, History, KeyBits, Scratch, SearchCounts};
 use caql::error::Error;
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -41,21 +41,18 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
             .collect();
         // Searched in training's order; in the order they arrived, only to show what it gains.
         let mut queries = arrived.clone();
-        queries.sort_by_key(|k| k.search_place());
-        let one_arrived = timed(seconds, || {
-            let mut w = Scratch::default();
-            arrived
-                .iter()
-                .map(|q| history.nearest_in(q, m, &mut w).len())
-                .sum()
-        });
-        let one = timed(seconds, || {
-            let mut w = Scratch::default();
-            queries
-                .iter()
-                .map(|q| history.nearest_in(q, m, &mut w).len())
-                .sum()
-        });
+        queries.sort_by_cached_key(|k| k.search_place());
+        let one_thread = |queries: &[BeliefKey]| {
+            timed(seconds, || {
+                let mut w = Scratch::default();
+                queries
+                    .iter()
+                    .map(|q| history.nearest_in(q, m, &mut w).len())
+                    .sum()
+            })
+        };
+        let one_arrived = one_thread(&arrived);
+        let one = one_thread(&queries);
         // Each query asked twice in a row: the second finds its lists and keys in the cache,
         // so its time is the search's work without the waits on memory.
         let twice = timed(seconds, || {

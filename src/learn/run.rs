@@ -408,8 +408,8 @@ impl Envs {
         let keys = &self.keys;
         self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
         // Searched by `search_place`, not in environment order: on a saved CMU* history that
-        // is a quarter faster on two threads. Each answer depends on its key alone.
-        // Each place is worked out once, not at every comparison of the sort (serial work).
+        // is a quarter faster on two threads. Each answer depends on its key alone. The
+        // places are worked out before the sort, which is serial, not at each comparison.
         let order = &mut self.search_order;
         order.clear();
         order.extend(
