@@ -363,6 +363,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Cpu => nnz * 8.0 * 2.0 + nnz * (8.0 + na as f64 * 4.0),
                 };
                 let achieved = belief_q * bytes_per_env;
+                let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
                 let (train, n, steps) = (caql.rate, caql.env_steps, &caql.phases);
                 let no_coord = no_coord.rate;
                 // Env-steps per second of each phase alone.
@@ -403,6 +404,12 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "train_phases_cores_busy": cores_busy,
                     "no_coord_train_step_env_steps_per_s": no_coord,
                     "belief_q_env_steps_per_s": belief_q,
+                    // The scale targets are these ratios, all of one run's rounds. No-Coord
+                    // pays the update and searches nothing, so its ratio to the belief + Q
+                    // rate bounds CAQL's.
+                    "caql_over_no_coord": ratio(train, no_coord),
+                    "caql_over_belief_q": ratio(train, belief_q),
+                    "no_coord_over_belief_q": ratio(no_coord, belief_q),
                     "phases_env_steps_per_s": phase,
                     "kernels_env_steps_per_s": kernels,
                     "belief_nonzeros": nnz,
@@ -414,7 +421,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 if !cli.quiet && !cli.json {
                     pb.suspend(|| {
                         println!(
-                            "{:<28} {:<9} E={:<6} t={:<8} train {:>9.0}/s  no-coord {:>9.0}/s  abap {:>9.0}/s  belief+Q {:>9.0}/s  {:>9.0} B/step  {:>5.1}% of {:.1} GB/s",
+                            "{:<28} {:<9} E={:<6} t={:<8} train {:>9.0}/s  no-coord {:>9.0}/s  abap {:>9.0}/s  belief+Q {:>9.0}/s  train/no-coord {:>4.0}%  train/belief+Q {:>4.0}%  {:>9.0} B/step  {:>5.1}% of {:.1} GB/s",
                             dev.describe().chars().take(28).collect::<String>(),
                             s,
                             e,
@@ -423,6 +430,8 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                             no_coord,
                             abap,
                             belief_q,
+                            100.0 * ratio(train, no_coord),
+                            100.0 * ratio(train, belief_q),
                             bytes_per_env * e as f64,
                             100.0 * achieved / roofline,
                             roofline / 1e9

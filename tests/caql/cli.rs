@@ -678,6 +678,26 @@ fn bench_reports_each_phase_and_its_busy_cores() {
         (per_env_step * step - 1.0).abs() < 0.2,
         "phases {per_env_step} s per env-step against a step of {step} env-steps/s"
     );
+    // The targets' ratios are those of the rates in the same row.
+    let rate = |k: &str| row[k].as_f64().unwrap();
+    for (ratio, a, b) in [
+        (
+            "caql_over_no_coord",
+            step,
+            rate("no_coord_train_step_env_steps_per_s"),
+        ),
+        ("caql_over_belief_q", step, rate("belief_q_env_steps_per_s")),
+        (
+            "no_coord_over_belief_q",
+            rate("no_coord_train_step_env_steps_per_s"),
+            rate("belief_q_env_steps_per_s"),
+        ),
+    ] {
+        assert!(
+            b > 0.0 && (rate(ratio) - a / b).abs() < 1e-9 * a / b,
+            "{ratio}: {row}"
+        );
+    }
     for p in ["search", "filter", "learn"] {
         let b = busy[p].as_f64().unwrap();
         assert!(
