@@ -365,9 +365,21 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 let achieved = belief_q * bytes_per_env;
                 let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { 0.0 };
                 let (train, n, steps) = (caql.rate, caql.env_steps, &caql.phases);
-                let no_coord = no_coord.rate;
                 // Env-steps per second of each phase alone.
                 let share = |x: f64| if x > 0.0 { n / x } else { 0.0 };
+                // No-Coord's own, so that what ABAP adds reads phase by phase.
+                let no_coord_phases: serde_json::Map<String, Value> = {
+                    let nn = no_coord.env_steps;
+                    let rate = |x: f64| if x > 0.0 { nn / x } else { 0.0 };
+                    no_coord
+                        .phases
+                        .wall
+                        .named()
+                        .into_iter()
+                        .map(|(k, w)| (k.to_string(), rate(w).into()))
+                        .collect()
+                };
+                let no_coord = no_coord.rate;
                 let abap = share(steps.wall.search);
                 let mut train_phases: serde_json::Map<String, Value> = steps
                     .wall
@@ -403,6 +415,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "train_phases_env_steps_per_s": train_phases,
                     "train_phases_cores_busy": cores_busy,
                     "no_coord_train_step_env_steps_per_s": no_coord,
+                    "no_coord_train_phases_env_steps_per_s": no_coord_phases,
                     "belief_q_env_steps_per_s": belief_q,
                     // The scale targets are these ratios, all of one run's rounds. No-Coord
                     // pays the update and searches nothing, so its ratio to the belief + Q

@@ -678,6 +678,19 @@ fn bench_reports_each_phase_and_its_busy_cores() {
         (per_env_step * step - 1.0).abs() < 0.2,
         "phases {per_env_step} s per env-step against a step of {step} env-steps/s"
     );
+    // No-Coord's phases add up to its own step.
+    let nc = &row["no_coord_train_phases_env_steps_per_s"];
+    // A phase it skips (the search) may read no time at all: 0 env-steps/s, no seconds.
+    let seconds = |r: f64| if r > 0.0 { 1.0 / r } else { 0.0 };
+    let nc_per_env_step: f64 = phases
+        .iter()
+        .map(|p| seconds(nc[p].as_f64().unwrap()))
+        .sum();
+    let nc_step = row["no_coord_train_step_env_steps_per_s"].as_f64().unwrap();
+    assert!(
+        (nc_per_env_step * nc_step - 1.0).abs() < 0.2,
+        "No-Coord's phases {nc_per_env_step} s per env-step against a step of {nc_step}"
+    );
     // The targets' ratios are those of the rates in the same row.
     let rate = |k: &str| row[k].as_f64().unwrap();
     for (ratio, a, b) in [
