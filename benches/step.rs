@@ -2,7 +2,8 @@
 //! backend's belief + Q step on MIT, the nearest-play search over a full history, and (with
 //! an adapter) the GPU backend's belief + Q step.
 
-use caql::abap::history::{BeliefKey, History, Metric, Play};
+use caql::abap::history::{History, Play};
+use caql::abap::key::{BeliefKey, Metric};
 use caql::backend::device::Device;
 use caql::backend::{StepSize, UpdateForm, mask_words};
 use caql::model::team::{Sensing, TeamGame};

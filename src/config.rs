@@ -3,7 +3,8 @@
 //! value is range-checked before any work starts.
 
 use crate::abap::bap::Uninformed;
-use crate::abap::history::{MAX_CAPACITY, Metric};
+use crate::abap::history::MAX_CAPACITY;
+use crate::abap::key::Metric;
 use crate::error::{Error, Result};
 use crate::model::team::SensingKind;
 use serde::{Deserialize, Serialize};

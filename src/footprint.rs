@@ -8,7 +8,8 @@
 //! the whole joint space (it spreads that far). The
 //! integration tests compare the total with the peak memory `caql train --json` reports.
 
-use crate::abap::history::{KEY_LEN, Play};
+use crate::abap::history::Play;
+use crate::abap::key::KEY_LEN;
 use crate::checkpoint::state::CurveRow;
 use crate::config::{Config, Init, Method};
 use crate::error::{Error, Result};
@@ -93,7 +94,7 @@ fn per_env(cfg: &Config, s: Sizes, gpu: bool) -> u128 {
     let u = s.joint_actions;
     let rng = 160 * (1 + s.robots as u128);
     let near = 2 * cfg.abap.m as u128 * 16;
-    let vectors = 2 * u * 4 + u.div_ceil(32) * 4 + size::<crate::abap::history::BeliefKey>() + 96;
+    let vectors = 2 * u * 4 + u.div_ceil(32) * 4 + size::<crate::abap::key::BeliefKey>() + 96;
     let belief = if gpu {
         // Two dense f32 beliefs on the device, and a readback when checkpointing.
         3 * s.joint_states * 4

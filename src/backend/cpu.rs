@@ -6,7 +6,7 @@
 //! not the joint space. Environments never interact inside the filter and the parameter
 //! update is applied in environment order, so results do not depend on the number of threads.
 
-use crate::abap::history::BeliefKey;
+use crate::abap::key::BeliefKey;
 use crate::backend::summed;
 use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::belief::sparse::{Initial, SparseBelief};

@@ -17,7 +17,7 @@ pub mod gpu;
 pub mod power;
 mod summed;
 
-use crate::abap::history::BeliefKey;
+use crate::abap::key::BeliefKey;
 use crate::belief::sparse::SparseBelief;
 
 /// How one step's parameter update is formed (docs/model.md, "Learning").

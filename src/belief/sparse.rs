@@ -2,7 +2,7 @@
 //! initial belief, kept as a flag rather than expanded since it spans almost every joint
 //! state. The CPU backend (`backend::cpu`) filters these; checkpoints save them.
 
-use crate::abap::history::{BeliefKey, KEY_LEN};
+use crate::abap::key::{BeliefKey, KEY_LEN};
 use crate::model::team::TeamGame;
 
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -9,7 +9,8 @@
 
 pub mod state;
 
-use crate::abap::history::{BeliefKey, History, KEY_LEN, MAX_CAPACITY, Metric, Play};
+use crate::abap::history::{History, MAX_CAPACITY, Play};
+use crate::abap::key::{BeliefKey, KEY_LEN, Metric};
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;

@@ -5,7 +5,8 @@
 
 use super::eval::load_run;
 use anyhow::Result;
-use caql::abap::history::{BeliefKey, History, KeyBits, Scratch, SearchCounts};
+use caql::abap::history::{History, Scratch, SearchCounts};
+use caql::abap::key::{BeliefKey, KeyBits};
 use caql::error::Error;
 use rayon::prelude::*;
 use serde_json::{Value, json};

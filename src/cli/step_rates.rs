@@ -4,7 +4,8 @@
 //! figures measured minutes apart carries that drift, one of figures measured in alternating
 //! rounds much less.
 
-use caql::abap::history::{BeliefKey, History};
+use caql::abap::history::History;
+use caql::abap::key::BeliefKey;
 use caql::backend::device::Device;
 use caql::backend::{Backend, StepSize, UpdateForm, mask_words};
 use caql::config::{Config, Method, Team};

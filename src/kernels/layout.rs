@@ -8,7 +8,7 @@
 //! partial sums `[E * B]`, fallback flags `[E]`, Q-values `[E * U]`, masks `[E * W]`, keys
 //! `[E * KEY_LEN]`, coefficients and targets `[E]`; theta `[J * U]`, row-major by joint state.
 
-use crate::abap::history::KEY_LEN as HISTORY_KEY_LEN;
+use crate::abap::key::KEY_LEN as HISTORY_KEY_LEN;
 use crate::model::team::{MAX_ROBOTS as TEAM_MAX_ROBOTS, TeamGame};
 use bytemuck::{Pod, Zeroable};
 

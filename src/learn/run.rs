@@ -3,7 +3,8 @@
 
 use super::policy::{self, Shared, Why};
 use crate::abap::bap::{self, JointSpace};
-use crate::abap::history::{BeliefKey, HashedKey, History, KeyMap, Play, Scratch};
+use crate::abap::history::{History, Play, Scratch};
+use crate::abap::key::{BeliefKey, HashedKey, KeyMap};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;

@@ -8,7 +8,7 @@ fn answers_as_a_scan(h: &History, q: &BeliefKey, what: std::fmt::Arguments) {
 }
 
 fn random_key(rng: &mut Stream, states: u32) -> BeliefKey {
-    let len = 1 + rng.below(caql::abap::history::KEY_LEN);
+    let len = 1 + rng.below(caql::abap::key::KEY_LEN);
     let mut pairs: Vec<(u32, f32)> = Vec::new();
     while pairs.len() < len {
         let x = rng.below(states as usize) as u32;
@@ -189,7 +189,7 @@ fn a_key_is_the_largest_entries_ties_to_the_lower_state() {
         let p: Vec<f32> = (0..n).map(|_| rng.below(6) as f32 / 5.0).collect();
         let mut order: Vec<usize> = (0..n).collect();
         order.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(idx[a].cmp(&idx[b])));
-        order.truncate(caql::abap::history::KEY_LEN);
+        order.truncate(caql::abap::key::KEY_LEN);
         let want = BeliefKey::from_pairs(order.iter().map(|&i| (idx[i], p[i])));
         assert_eq!(BeliefKey::top(&idx, &p), want, "idx {idx:?} p {p:?}");
     }

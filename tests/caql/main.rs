@@ -3,7 +3,8 @@
 //! skipped, unless `CAQL_REQUIRE_BENCHMARKS=1`, which makes a missing folder a failure.
 
 use caql::abap::bap::{self, Decision, JointSpace, Uninformed};
-use caql::abap::history::{BeliefKey, History, Metric, Play, Scratch};
+use caql::abap::history::{History, Play, Scratch};
+use caql::abap::key::{BeliefKey, Metric};
 use caql::backend::cpu::CpuBackend;
 use caql::backend::device::Device;
 use caql::backend::{Backend, StepSize, UpdateForm};

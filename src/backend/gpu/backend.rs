@@ -14,7 +14,7 @@ use super::{
     Access, BELIEF_KEY, BELIEF_NORMALISE, BELIEF_PREDICT, BELIEF_RESET, Gpu, KernelSpec, Q_VALUES,
     THETA_UPDATE, VIRTUAL_GAME,
 };
-use crate::abap::history::BeliefKey;
+use crate::abap::key::BeliefKey;
 use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::belief::sparse::SparseBelief;
 use crate::error::{Error, Result};

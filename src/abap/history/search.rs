@@ -1,0 +1,629 @@
+//! The exact search for the m plays nearest a query.
+//!
+//! A query walks the lists of its states from its most probable one down; a play first met in
+//! the j-th list lacks the states before it, so the sum of their terms bounds its distance from
+//! below, and the walk stops once that sum exceeds the m-th nearest distance found. Plays that
+//! share no state with the query are at exactly `|q| + |p|` (`|.|`: a key's terms against zero)
+//! and are visited in increasing `|p|` from the norm order. Every play that might enter the
+//! answer is measured with the full distance, and a play is skipped only when a bound exceeds the
+//! m-th distance by a margin far above rounding error, so the answer equals a full scan's bit
+//! for bit, ties going to the most recent play.
+
+use super::{BUCKETS, History, NormKey, Postings, bucket};
+use crate::abap::key::{BeliefKey, KEY_LEN, Metric};
+use crate::prefetch::prefetch;
+
+/// One nearest-play answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Near {
+    pub dist: f64,
+    pub time: u64,
+    /// Order of arrival in the history: breaks ties between plays of the same time.
+    pub seq: u64,
+    pub slot: u32,
+}
+
+impl Eq for Near {}
+impl PartialOrd for Near {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Near {
+    /// "Less" is nearer: smaller distance, then more recent.
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.dist
+            .total_cmp(&o.dist)
+            .then(o.time.cmp(&self.time))
+            .then(o.seq.cmp(&self.seq))
+    }
+}
+
+/// Far above the rounding error of either way of computing a distance (keys are at most
+/// `KEY_LEN` entries of size at most one), far below any distance that matters.
+const MARGIN: f64 = 1e-9;
+
+/// The m-th nearest distance found so far (infinite until m are found).
+fn bound(best: &[Near], m: usize) -> f64 {
+    if best.len() == m {
+        best[m - 1].dist
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// What the searches made with one `Scratch` did, summed: `caql bench --history` reports them
+/// per query, to show where a search's work goes.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct SearchCounts {
+    pub queries: u64,
+    /// The query's states whose lists were walked.
+    pub lists: u64,
+    pub postings: u64,
+    /// Distinct plays met in the lists.
+    pub met: u64,
+    /// Queries that walked every state's list.
+    pub walked_all: u64,
+    /// Queries that stopped the walk for the few light plays left (`light_limit`).
+    pub light_stops: u64,
+    /// Plays met whose bound was loose, measured in full before the final pass.
+    pub loose: u64,
+    /// Light plays not met, measured in full.
+    pub light: u64,
+    /// Values (distances or bounds) that went to the final pass.
+    pub candidates: u64,
+    /// Distances the final pass measured (equal keys are measured once).
+    pub distances: u64,
+    /// Upper bounds from measuring the m most promising plays met (`upper_bound`).
+    pub bounds: u64,
+}
+
+/// Per-thread work space of `nearest_in`, reused across queries.
+#[derive(Debug, Default, Clone)]
+pub struct Scratch {
+    /// What the searches with this work space did.
+    pub counts: SearchCounts,
+    touched: Vec<bool>,
+    list: Vec<u32>,
+    cand: Vec<(f64, u32)>,
+    /// The m plays met of smallest partial bound (`upper_bound`).
+    top: Vec<(f64, u32)>,
+    values: Vec<f64>,
+    /// Per play met: its part of `s` so far, and its terms on the states walked.
+    acc: Vec<(f64, f64)>,
+    /// The query as a dense vector over joint states (zero elsewhere).
+    dense: Vec<f32>,
+    /// Plays to measure in full, gathered first so that their keys are fetched together.
+    measure: Vec<u32>,
+}
+
+/// How many plays per answer the first bound reads (`History::seed_bound`).
+const SEED_PLAYS: usize = 4;
+
+/// About what measuring one play in full costs, in postings walked: the walk stops early
+/// when the light plays left to measure cost less than the lists left to walk.
+const MEASURE_COST: usize = 16;
+
+/// Buckets around the query's own holding fewer postings than this are walked without first
+/// tightening the bound on what the own bucket found.
+const REFRESH_AFTER: usize = 128;
+
+/// A lower bound on a play's distance within this fraction of the answer's bound of the
+/// play's known value is taken as the play's value; a looser one is replaced by the exact one.
+const LOOSE: f64 = 0.5;
+
+/// Lists shorter than this are walked without asking whether the light plays are fewer.
+const LIGHT_AFTER: usize = 64;
+
+/// The plays not met in the lists, by increasing norm, at most `m` of each key: equal keys are
+/// at one distance from the query, so beyond the m latest none can enter the answer. Early in
+/// learning hundreds of plays hold the initial belief's key; the walk jumps past them instead
+/// of offering each. Two different keys of one norm and hash would share a run, so once the
+/// history has held such a pair (`History::mixed`), it takes every play instead.
+struct Apart<'a> {
+    history: &'a History,
+    touched: &'a [bool],
+    m: usize,
+    /// The plays left, up to `end`; started again past a run after a jump.
+    range: std::collections::btree_set::Range<'a, NormKey>,
+    end: NormKey,
+    key: Option<(u64, u64)>,
+    taken: usize,
+}
+
+impl<'a> Apart<'a> {
+    /// The plays of `|p|` at most `limit`.
+    fn new(history: &'a History, touched: &'a [bool], m: usize, limit: f64) -> Apart<'a> {
+        let end = (
+            limit.max(0.0).to_bits(),
+            u64::MAX,
+            u64::MAX,
+            u64::MAX,
+            u32::MAX,
+        );
+        Apart {
+            history,
+            touched,
+            m,
+            range: history.by_norm.range(..=end),
+            end,
+            key: None,
+            taken: 0,
+        }
+    }
+}
+
+impl Iterator for Apart<'_> {
+    type Item = u32;
+    fn next(&mut self) -> Option<u32> {
+        use std::ops::Bound::{Excluded, Included};
+        loop {
+            let e = self.range.next()?;
+            let key = Some((e.0, e.1));
+            if key == self.key && self.taken == self.m && !self.history.mixed {
+                let past = (e.0, e.1, u64::MAX, u64::MAX, u32::MAX);
+                if past >= self.end {
+                    return None;
+                }
+                self.range = self
+                    .history
+                    .by_norm
+                    .range((Excluded(past), Included(self.end)));
+                continue;
+            }
+            if self.touched[e.4 as usize] {
+                continue;
+            }
+            if key != self.key {
+                (self.key, self.taken) = (key, 0);
+            }
+            self.taken += 1;
+            return Some(e.4);
+        }
+    }
+}
+
+impl History {
+    /// The `m` plays nearest `q`, nearest first (ties: most recent first), by the index.
+    pub fn nearest(&self, q: &BeliefKey, m: usize) -> Vec<Near> {
+        self.nearest_in(q, m, &mut Scratch::default())
+    }
+
+    /// `nearest` with a caller's work space (one per thread).
+    ///
+    /// The query's states are taken from the most to the least probable. Walking a state's list
+    /// adds that state's part of `s` to each play met, and a play first met in the j-th list
+    /// lacks the j - 1 states before it, so every play not yet met is at least the sum of their
+    /// terms away. The walk stops once that sum exceeds the m-th smallest distance a play met can
+    /// have at most (`|q| + |p| - 2 s` so far), which for a concentrated belief is after a few
+    /// lists. Then a bound on what the lists not walked could still add (`Metric::overlap_bound`)
+    /// leaves the few plays that can enter the answer; only those are read and measured. Where
+    /// the plays not met that could still be near are few and light (`light_limit`), the walk
+    /// stops sooner and measures those instead.
+    pub fn nearest_in(&self, q: &BeliefKey, m: usize, w: &mut Scratch) -> Vec<Near> {
+        let n = self.plays.len();
+        if m == 0 || n == 0 {
+            return Vec::new();
+        }
+        if w.touched.len() < n {
+            w.touched.resize(n, false);
+            w.acc.resize(n, (0.0, 0.0));
+        }
+        w.list.clear();
+        w.counts.queries += 1;
+        let len = q.len as usize;
+        let mut order = [0usize; KEY_LEN];
+        for (i, o) in order[..len].iter_mut().enumerate() {
+            *o = i;
+        }
+        order[..len].sort_unstable_by(|&a, &b| q.p[b].total_cmp(&q.p[a]).then(a.cmp(&b)));
+        let qn = self.norm(q);
+        let need = q
+            .entries()
+            .map(|(x, _)| x as usize + 1)
+            .fold(self.states, usize::max);
+        if w.dense.len() < need {
+            w.dense.resize(need, 0.0);
+        }
+        for (x, p) in q.entries() {
+            w.dense[x as usize] = p;
+        }
+        // `lacking`: the terms of the states walked, which every play not yet met lacks.
+        // `rest`: the terms of the states not walked, summed from the smallest up (`after`),
+        // never as |q| minus the walked ones: a tail of 1e-9 entries vanishes from |q| in
+        // rounding yet can move a distance by more than the margin. `upper`: a bound on the
+        // m-th nearest distance, which only falls as lists are walked.
+        let mut after = [0.0f64; KEY_LEN + 1];
+        for j in (0..len).rev() {
+            after[j] = after[j + 1] + self.metric.term(q.p[order[j]], 0.0);
+        }
+        let (mut lacking, mut rest) = (0.0, after[0]);
+        let mut upper = match q.len {
+            0 => f64::INFINITY,
+            _ => self.seed_bound(q.idx[order[0]], q.p[order[0]], qn, m, w),
+        };
+        // Any m plays are at most `|q| + |p|` away: the m lightest bound the answer too, and
+        // for a query far from every play met (the lightest are broad beliefs) that is tight.
+        if let Some(e) = self.by_norm.iter().nth(m - 1) {
+            upper = upper.min(qn + f64::from_bits(e.0));
+        }
+        // Each state's lists, and the postings of the states from j on (`left`), looked up
+        // once the walk goes past its first state (most queries stop there).
+        let mut lists = [None; KEY_LEN];
+        let mut left = [0usize; KEY_LEN + 1];
+        let mut walked_all = true;
+        // Set when the walk stops early because the plays not met that could still be near
+        // are few and light: the largest `|p|` such a play can have.
+        let mut light = None;
+        let mut recheck = upper / 2.0;
+        for (j, &i) in order[..len].iter().enumerate() {
+            if lacking > upper + MARGIN {
+                walked_all = false;
+                break;
+            }
+            if j == 1 {
+                for k in (1..len).rev() {
+                    lists[k] = self.postings.get(&q.idx[order[k]]);
+                    left[k] = left[k + 1] + lists[k].map_or(0, Postings::len);
+                }
+            }
+            if j > 0 && left[j] >= LIGHT_AFTER {
+                let limit = self.light_limit(lacking, rest, upper);
+                if self.light_count(m, limit, &w.touched) <= left[j] / MEASURE_COST {
+                    (walked_all, light) = (false, Some(limit));
+                    break;
+                }
+            }
+            let qx = q.p[i];
+            w.counts.lists += 1;
+            let own = self.metric.term(qx, 0.0);
+            rest = after[j + 1];
+            lacking += own;
+            let found = if j == 0 {
+                self.postings.get(&q.idx[i])
+            } else {
+                lists[j]
+            };
+            let Some(lists) = found else {
+                continue;
+            };
+            // A play whose probability at x is more than `reach` from the query's has a term
+            // there alone beyond the m-th distance (with the margin), so it is not in the
+            // answer: its bucket is left unwalked. Such a play may still be met at another
+            // state; whatever its bounds say there, its measured distance keeps it out.
+            let reach = |upper: f64| match self.metric {
+                Metric::L2 => (upper + MARGIN).sqrt(),
+                Metric::L1 => upper + MARGIN,
+            };
+            // Bucket b holds probabilities in [b, b + 1) / BUCKETS, widened for the rounding
+            // of `bucket`.
+            let within = |b: usize, reach: f64| {
+                let (from, to) = (b as f64 / BUCKETS as f64, (b + 1) as f64 / BUCKETS as f64);
+                to + 1e-6 >= qx as f64 - reach && from - 1e-6 <= qx as f64 + reach
+            };
+            // The query's own bucket first: the plays there are the likeliest to be near, and
+            // where many postings lie in the buckets around it, the bound they give may leave
+            // those unwalked.
+            let home = bucket(qx);
+            self.walk(lists.0[home].live(), qx, w);
+            let r = reach(upper);
+            let around: usize = (0..BUCKETS)
+                .filter(|&b| b != home && within(b, r))
+                .map(|b| lists.0[b].len())
+                .sum();
+            if around >= REFRESH_AFTER && w.list.len() >= m {
+                upper = upper.min(self.upper_bound(qn, m, w));
+            }
+            let r = reach(upper);
+            for (b, list) in lists.0.iter().enumerate() {
+                if b != home && within(b, r) {
+                    self.walk(list.live(), qx, w);
+                }
+            }
+            // The bound costs a pass over the plays met, so it is sought again only once
+            // `lacking` has come halfway to it: a query whose nearest plays are far walks all
+            // its lists without paying for it at each.
+            if w.list.len() >= m && lacking >= recheck {
+                upper = upper.min(self.upper_bound(qn, m, w));
+                recheck = lacking + (upper - lacking) / 2.0;
+            }
+        }
+        w.counts.met += w.list.len() as u64;
+        w.counts.walked_all += walked_all as u64;
+        w.counts.light_stops += light.is_some() as u64;
+        w.cand.clear();
+        w.measure.clear();
+        // The plays met that the states not walked could still bring within `upper`.
+        for &slot in &w.list {
+            let s = slot as usize;
+            let (shared, held) = w.acc[s];
+            let known = qn + self.norms[s] - 2.0 * shared;
+            let near = if !walked_all {
+                // The play's terms off the walked states, by subtraction: allow for its
+                // rounding, which the bound would otherwise take for certainty.
+                // A tight lower bound is its value: the final pass measures in full every
+                // play whose value is within the m-th distance found, and reading its key
+                // here as well would read it twice. A loose one would send too many there.
+                let others = (self.norms[s] - held).max(0.0) + 1e-14 * self.norms[s];
+                let lower = known - 2.0 * self.metric.overlap_bound(rest, others);
+                if lower > upper + MARGIN {
+                    continue;
+                }
+                if known - lower > LOOSE * upper {
+                    w.measure.push(slot);
+                    continue;
+                }
+                lower
+            } else {
+                known
+            };
+            if near <= upper + MARGIN {
+                w.cand.push((near, slot));
+            }
+        }
+        w.counts.loose += w.measure.len() as u64;
+        w.measure.iter().for_each(|&s| self.prefetch_key(s));
+        for &slot in &w.measure {
+            let near = qn + self.norms[slot as usize] - 2.0 * self.overlap(&w.dense, slot as usize);
+            if near <= upper + MARGIN {
+                w.cand.push((near, slot));
+            }
+        }
+        // The light plays not met, measured in full: no other play left unmet can be near.
+        if let Some(limit) = light {
+            // Plays of one key come in a run (`Apart`): measured once.
+            let mut run = (u64::MAX, u64::MAX, 0.0);
+            w.measure.clear();
+            w.measure.extend(Apart::new(self, &w.touched, m, limit));
+            w.counts.light += w.measure.len() as u64;
+            w.measure.iter().for_each(|&s| self.prefetch_key(s));
+            for &slot in &w.measure {
+                let s = slot as usize;
+                let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
+                if (n, h) != (run.0, run.1) || self.mixed {
+                    run = (n, h, qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s));
+                }
+                let near = run.2;
+                if near <= upper + MARGIN {
+                    w.cand.push((near, slot));
+                }
+            }
+        }
+        for (x, _) in q.entries() {
+            w.dense[x as usize] = 0.0;
+        }
+        // Plays that share no state with q are at exactly |q| + |p|: taken in increasing |p|,
+        // at least m of them while fewer than m plays were met.
+        if walked_all {
+            let mut apart = Apart::new(self, &w.touched, m, f64::INFINITY)
+                .map(|slot| (qn + self.norms[slot as usize], slot));
+            let before = w.cand.len();
+            w.cand.extend(apart.by_ref().take(m));
+            if w.cand.len() > before {
+                w.values.clear();
+                w.values.extend(w.cand.iter().map(|c| c.0));
+                let mth = if w.values.len() >= m {
+                    *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
+                } else {
+                    f64::INFINITY
+                };
+                let limit = upper.min(mth) + MARGIN;
+                w.cand.extend(apart.take_while(|c| c.0 <= limit));
+            }
+        }
+        for &slot in &w.list {
+            w.touched[slot as usize] = false;
+            w.acc[slot as usize] = (0.0, 0.0);
+        }
+        // Each value is a play's distance or a lower bound on it: the m smallest are measured
+        // first, then every other whose value is within the m-th distance found.
+        w.counts.candidates += w.cand.len() as u64;
+        let mut best = Vec::with_capacity(m + 1);
+        if w.cand.len() > m {
+            w.cand
+                .select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
+        }
+        // Plays with one key are common early in learning (every environment at the start sees
+        // the same); they have one distance, so a small cache keyed by `near` measures it once.
+        let mut seen = [(u32::MAX, 0.0f64); 64];
+        w.cand
+            .iter()
+            .take(m)
+            .for_each(|&(_, s)| self.prefetch_key(s));
+        for i in 0..w.cand.len() {
+            let (near, slot) = w.cand[i];
+            if near > bound(&best, m) + MARGIN {
+                continue;
+            }
+            let key = &self.plays[slot as usize].key;
+            let at = (near.to_bits().wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 58) as usize;
+            let dist = match seen[at] {
+                (s, d) if s != u32::MAX && self.plays[s as usize].key == *key => d,
+                _ => {
+                    w.counts.distances += 1;
+                    let d = self.metric.distance(q, key);
+                    seen[at] = (slot, d);
+                    d
+                }
+            };
+            self.offer(dist, slot, m, &mut best);
+        }
+        best
+    }
+
+    /// Adds one bucket's postings (state probability `qx` in the query) to the plays met.
+    #[inline]
+    fn walk(&self, list: &[(u32, f32)], qx: f32, w: &mut Scratch) {
+        // A play's first meeting is recorded without a branch: whether it was met before is a
+        // coin toss that a predicted branch loses about half the time.
+        let mut len = w.list.len();
+        w.counts.postings += list.len() as u64;
+        w.list.resize(len + list.len(), 0);
+        for &(slot, px) in list {
+            let s = slot as usize;
+            prefetch(&self.norms[s]);
+            w.list[len] = slot;
+            len += !w.touched[s] as usize;
+            w.touched[s] = true;
+            let a = &mut w.acc[s];
+            a.0 += self.metric.shared(qx, px);
+            a.1 += self.metric.term(px, 0.0);
+        }
+        w.list.truncate(len);
+    }
+
+    /// Asks the cache for a play's key ahead of its reading: the keys a query measures lie
+    /// scattered over the history, and fetched one after another each is a wait on memory.
+    #[inline]
+    fn prefetch_key(&self, slot: u32) {
+        let at = (&self.plays[slot as usize].key as *const BeliefKey).cast::<u8>();
+        for line in 0..3 {
+            prefetch(at.wrapping_add(64 * line));
+        }
+    }
+
+    /// What the states a play shares with the query (spread in `dense`) take off `|q| + |p|`,
+    /// halved: `d = |q| + |p| - 2 overlap`, up to rounding.
+    #[inline]
+    fn overlap(&self, dense: &[f32], s: usize) -> f64 {
+        let k = &self.plays[s].key;
+        let mut o = 0.0;
+        for i in 0..k.len as usize {
+            o += self.metric.shared(dense[k.idx[i] as usize], k.p[i]);
+        }
+        o
+    }
+
+    /// How many plays of `|p|` at most `limit` `Apart` would take (met or not, unless m is not
+    /// the one `light` was made for).
+    fn light_count(&self, m: usize, limit: f64, touched: &[bool]) -> usize {
+        let (built_for, norms) = self.light.get_or_init(|| {
+            let none_met = vec![false; self.plays.len()];
+            let taken = Apart::new(self, &none_met, m, f64::INFINITY);
+            (m, taken.map(|s| self.norms[s as usize]).collect())
+        });
+        if *built_for == m {
+            norms.partition_point(|&n| n <= limit)
+        } else {
+            Apart::new(self, touched, m, limit).count()
+        }
+    }
+
+    /// The largest `|p|` of a play that is not met in the lists walked yet is within `upper`.
+    /// Such a play lacks every state walked (a play in a bucket left unwalked is beyond
+    /// `upper` by that state alone), so its distance is `lacking` plus its distance from the
+    /// query's states not walked (terms `rest`), which is at least the gap between their
+    /// norms (the reverse triangle inequality: `(sqrt|p| - sqrt rest)^2` for L2, `||p| - rest|`
+    /// for L1).
+    fn light_limit(&self, lacking: f64, rest: f64, upper: f64) -> f64 {
+        let room = (upper + MARGIN - lacking).max(0.0);
+        let limit = match self.metric {
+            Metric::L2 => (rest.sqrt() + room.sqrt()).powi(2),
+            Metric::L1 => rest + room,
+        };
+        // The norms are sums of terms: allow for their rounding.
+        limit * (1.0 + 1e-9) + 1e-12
+    }
+
+    /// A first bound on the m-th nearest distance, before any list is walked, from the
+    /// postings of the query's most probable state `x` alone: every state's part of the
+    /// overlap is non-negative, so a play with probability `px` there is at most
+    /// `|q| + |p| - 2 shared(qx, px)` away, and the m-th smallest of these over any m plays
+    /// bounds the m-th nearest distance. It reads no key, so it can afford more plays: those
+    /// whose probability at x is nearest `qx` (its own bucket first, then outward). Infinite if
+    /// fewer than m plays hold `x`.
+    fn seed_bound(&self, x: u32, qx: f32, qn: f64, m: usize, w: &mut Scratch) -> f64 {
+        let Some(lists) = self.postings.get(&x) else {
+            return f64::INFINITY;
+        };
+        let want = SEED_PLAYS * m;
+        w.values.clear();
+        let home = bucket(qx) as isize;
+        for step in 0..2 * BUCKETS as isize {
+            let b = home
+                + if step % 2 == 0 {
+                    step / 2
+                } else {
+                    -(step + 1) / 2
+                };
+            if b < 0 || b >= BUCKETS as isize {
+                continue;
+            }
+            let list = lists.0[b as usize].live();
+            let take = list.len().min(want - w.values.len());
+            w.values.extend(list[..take].iter().map(|&(slot, px)| {
+                qn + self.norms[slot as usize] - 2.0 * self.metric.shared(qx, px)
+            }));
+            if w.values.len() == want {
+                break;
+            }
+        }
+        if w.values.len() < m {
+            return f64::INFINITY;
+        }
+        *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
+    }
+
+    /// An upper bound on the m-th nearest distance: the m plays met with the smallest
+    /// `|q| + |p| - 2 s` so far, measured in full (the query is spread in `dense`); far tighter
+    /// than the partial sums while few lists are walked.
+    fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
+        w.counts.bounds += 1;
+        // The m smallest, kept in order as they come: most plays fail the first comparison,
+        // where selecting from all of them would move every one.
+        let top = &mut w.top;
+        top.clear();
+        for &s in &w.list {
+            let v = qn + self.norms[s as usize] - 2.0 * w.acc[s as usize].0;
+            if top.len() == m {
+                if v >= top[m - 1].0 {
+                    continue;
+                }
+                top.pop();
+            }
+            let at = top.partition_point(|t| t.0 <= v);
+            top.insert(at, (v, s));
+        }
+        top.iter().for_each(|&(_, s)| self.prefetch_key(s));
+        top.iter()
+            .map(|&(_, s)| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
+            .fold(0.0, f64::max)
+    }
+
+    /// Keeps a play at `dist` if it is among the m nearest so far.
+    fn offer(&self, dist: f64, slot: u32, m: usize, best: &mut Vec<Near>) {
+        let s = slot as usize;
+        let near = Near {
+            dist,
+            time: self.plays[s].time,
+            seq: self.seqs[s],
+            slot,
+        };
+        if best.len() == m && near >= best[m - 1] {
+            return;
+        }
+        let at = best.partition_point(|b| *b < near);
+        if best.len() == m {
+            best.pop();
+        }
+        best.insert(at, near);
+    }
+
+    /// The same answer by scanning every play (the index's reference).
+    pub fn nearest_scan(&self, q: &BeliefKey, m: usize) -> Vec<Near> {
+        let mut all: Vec<Near> = self
+            .plays
+            .iter()
+            .enumerate()
+            .map(|(s, p)| Near {
+                dist: self.metric.distance(q, &p.key),
+                time: p.time,
+                seq: self.seqs[s],
+                slot: s as u32,
+            })
+            .collect();
+        all.sort();
+        all.truncate(m);
+        all
+    }
+}
