@@ -42,39 +42,44 @@ impl BeliefKey {
         k
     }
 
-    /// The key of a sparse belief: its `KEY_LEN` largest entries, ties to the lower index.
-    /// Kept in a fixed array as they come (every environment builds one per step, so no heap).
+    /// The key of a sparse belief (`idx` increasing): its `KEY_LEN` largest entries, ties to
+    /// the lower index. Every environment builds one per step, so no heap for a belief of up
+    /// to `ON_STACK` entries: the `KEY_LEN`-th entry in rank order is selected, and one pass in
+    /// the belief's own order keeps it and those ranked before it, already by index.
     pub fn top(idx: &[u32], p: &[f32]) -> BeliefKey {
-        // Ranks before: larger probability, then lower joint state.
-        let before = |a: (f32, u32), b: (f32, u32)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).is_lt();
-        let mut best = [(0.0f32, 0u32); KEY_LEN];
-        let mut n = 0;
-        for (&x, &px) in idx.iter().zip(p) {
-            let e = (px, x);
-            if n == KEY_LEN {
-                if !before(e, best[n - 1]) {
-                    continue;
-                }
-                n -= 1;
-            }
-            let mut j = n;
-            while j > 0 && before(e, best[j - 1]) {
-                best[j] = best[j - 1];
-                j -= 1;
-            }
-            best[j] = e;
-            n += 1;
+        const ON_STACK: usize = 64;
+        debug_assert!(
+            idx.windows(2).all(|w| w[0] < w[1]),
+            "a belief's states increase"
+        );
+        let n = idx.len().min(p.len());
+        let mut k = BeliefKey::default();
+        if n <= KEY_LEN {
+            k.len = n as u8;
+            k.idx[..n].copy_from_slice(&idx[..n]);
+            k.p[..n].copy_from_slice(&p[..n]);
+            return k;
         }
-        let best = &mut best[..n];
-        best.sort_unstable_by_key(|e| e.1);
-        let mut k = BeliefKey {
-            len: n as u8,
-            ..Default::default()
+        let rank = |i: usize| rank(p[i], idx[i]);
+        let mut stack = [0u64; ON_STACK];
+        let mut heap = Vec::new();
+        let ranks = if n <= ON_STACK {
+            &mut stack[..n]
+        } else {
+            heap.resize(n, 0);
+            &mut heap[..]
         };
-        for (i, &(px, x)) in best.iter().enumerate() {
-            k.idx[i] = x;
-            k.p[i] = px;
+        for (i, r) in ranks.iter_mut().enumerate() {
+            *r = rank(i);
         }
+        let cut = *ranks.select_nth_unstable(KEY_LEN - 1).1;
+        let mut j = 0;
+        for i in (0..n).filter(|&i| rank(i) <= cut) {
+            k.idx[j] = idx[i];
+            k.p[j] = p[i];
+            j += 1;
+        }
+        k.len = j as u8;
         k
     }
 
@@ -104,6 +109,16 @@ impl BeliefKey {
             Err(_) => 0.0,
         }
     }
+}
+
+/// An entry's place in a key's rank order, smallest first: larger probability (as
+/// `f32::total_cmp` orders them), then lower joint state.
+#[inline]
+fn rank(p: f32, x: u32) -> u64 {
+    let b = p.to_bits() as i32;
+    // `total_cmp`'s order as unsigned integers, then reversed.
+    let ordered = (b ^ (((b >> 31) as u32) >> 1) as i32) as u32 ^ 0x8000_0000;
+    ((!ordered as u64) << 32) | x as u64
 }
 
 /// A key's exact bits, so that equal keys meet in a map or a set (floats have no `Eq`).
