@@ -3,33 +3,13 @@
 //! inverted list per joint state, split by the probability the key gives the state, and the
 //! plays ordered by norm.
 
-use std::collections::{BTreeSet, HashMap};
-use std::hash::{BuildHasherDefault, Hasher};
+use std::collections::BTreeSet;
 use std::sync::OnceLock;
 
 use super::key::{BeliefKey, KeyBits, Metric};
 
 mod search;
 pub use search::{Near, Scratch, SearchCounts};
-
-/// Hashes a joint state for the posting lists: one multiply, since a query looks up 16 of them
-/// and the keys are small integers, not input an adversary picks.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct StateHash(u64);
-
-impl Hasher for StateHash {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0.rotate_left(8) ^ b as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        }
-    }
-    fn write_u32(&mut self, x: u32) {
-        self.0 = (x as u64 ^ 0x5851_F42D_4C95_7F2D).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Play {
@@ -102,6 +82,9 @@ impl Postings {
 /// of one key and norm in `Near`'s order.
 type NormKey = (u64, u64, u64, u64, u32);
 
+/// `History::places` of a joint state no key has held.
+const NO_LISTS: u32 = u32::MAX;
+
 #[derive(Debug, Clone)]
 pub struct History {
     capacity: usize,
@@ -113,8 +96,12 @@ pub struct History {
     next: usize,
     /// Each play's `|p|`.
     norms: Vec<f64>,
-    /// Joint state -> (slot, probability) of the plays whose key holds it.
-    postings: HashMap<u32, Postings, BuildHasherDefault<StateHash>>,
+    /// Joint state -> where its postings lie in `lists` (`NO_LISTS` for a state no key has
+    /// held): the (slot, probability) of the plays whose key holds it. A table, not a hash
+    /// map: a play's entry reads 16 states' lists and its removal 16 more, and a lookup here
+    /// is one read of a table of 4 bytes per joint state (the keys' states are the game's).
+    places: Vec<u32>,
+    lists: Vec<Postings>,
     /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
     by_norm: BTreeSet<NormKey>,
     /// Each play's key hash.
@@ -140,7 +127,8 @@ impl History {
             pushed: 0,
             next: 0,
             norms: Vec::new(),
-            postings: HashMap::default(),
+            places: Vec::new(),
+            lists: Vec::new(),
             by_norm: BTreeSet::new(),
             hashes: Vec::new(),
             mixed: false,
@@ -185,6 +173,26 @@ impl History {
         k.entries().map(|(_, p)| self.metric.term(p, 0.0)).sum()
     }
 
+    /// The lists of joint state `x`, if a key has held it.
+    #[inline]
+    fn postings(&self, x: u32) -> Option<&Postings> {
+        let at = *self.places.get(x as usize)?;
+        self.lists.get(at as usize)
+    }
+
+    /// The lists of joint state `x`, made empty the first time.
+    fn postings_mut(&mut self, x: u32) -> &mut Postings {
+        let x = x as usize;
+        if x >= self.places.len() {
+            self.places.resize(x + 1, NO_LISTS);
+        }
+        if self.places[x] == NO_LISTS {
+            self.places[x] = self.lists.len() as u32;
+            self.lists.push(Postings::default());
+        }
+        &mut self.lists[self.places[x] as usize]
+    }
+
     fn index(&mut self, slot: u32) {
         let s = slot as usize;
         let key = self.plays[s].key;
@@ -201,7 +209,7 @@ impl History {
         self.by_norm.insert(self.norm_key(slot));
         for (x, p) in key.entries() {
             self.states = self.states.max(x as usize + 1);
-            let list = &mut self.postings.entry(x).or_default().0[bucket(p)];
+            let list = &mut self.postings_mut(x).0[bucket(p)];
             list.items.push((slot, p));
         }
     }
@@ -211,8 +219,8 @@ impl History {
         let key = self.plays[s].key;
         self.by_norm.remove(&self.norm_key(slot));
         for (x, p) in key.entries() {
-            let list = &mut self.postings.get_mut(&x).expect("indexed state").0[bucket(p)];
-            list.pop_front(slot);
+            let at = self.places[x as usize] as usize;
+            self.lists[at].0[bucket(p)].pop_front(slot);
         }
     }
 

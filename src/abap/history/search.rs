@@ -263,7 +263,7 @@ impl History {
             }
             if j == 1 {
                 for k in (1..len).rev() {
-                    lists[k] = self.postings.get(&q.idx[order[k]]);
+                    lists[k] = self.postings(q.idx[order[k]]);
                     left[k] = left[k + 1] + lists[k].map_or(0, Postings::len);
                 }
             }
@@ -280,7 +280,7 @@ impl History {
             rest = after[j + 1];
             lacking += own;
             let found = if j == 0 {
-                self.postings.get(&q.idx[i])
+                self.postings(q.idx[i])
             } else {
                 lists[j]
             };
@@ -533,7 +533,7 @@ impl History {
     /// whose probability at x is nearest `qx` (its own bucket first, then outward). Infinite if
     /// fewer than m plays hold `x`.
     fn seed_bound(&self, x: u32, qx: f32, qn: f64, m: usize, w: &mut Scratch) -> f64 {
-        let Some(lists) = self.postings.get(&x) else {
+        let Some(lists) = self.postings(x) else {
             return f64::INFINITY;
         };
         let want = SEED_PLAYS * m;
