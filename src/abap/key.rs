@@ -148,6 +148,12 @@ pub struct HashedKey {
 }
 
 impl HashedKey {
+    /// The hash alone, for a map that holds a small entry per key and compares keys itself
+    /// (`HashMap<u64, _, BuildHasherDefault<Prehashed>>`).
+    pub fn hash(&self) -> u64 {
+        self.hash
+    }
+
     pub fn of(k: &BeliefKey) -> HashedKey {
         let bits = KeyBits::of(k);
         HashedKey {

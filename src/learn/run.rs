@@ -4,7 +4,7 @@
 use super::policy::{self, Shared, Why};
 use crate::abap::bap::{self, JointSpace};
 use crate::abap::history::{History, Play, Scratch};
-use crate::abap::key::{BeliefKey, HashedKey, KeyMap};
+use crate::abap::key::{BeliefKey, HashedKey, KeyMap, Prehashed};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
@@ -243,9 +243,12 @@ pub struct Envs {
     mask: Vec<u32>,
     /// Per-step work space, kept so that a step allocates little.
     near: Vec<Vec<(u32, u64)>>,
-    /// The nearest-play search's distinct queries: key -> query, each environment's query,
+    /// The nearest-play search's distinct queries: key hash -> query (the first key of that
+    /// hash; 12 bytes an entry, where a whole key is 144), the keys whose hash an unequal key
+    /// took first (`first_odd`, empty but for a 64-bit collision), each environment's query,
     /// and each query's answer.
-    first_of: KeyMap<u32>,
+    first_of: std::collections::HashMap<u64, u32, std::hash::BuildHasherDefault<Prehashed>>,
+    first_odd: KeyMap<u32>,
     /// Each environment's key with its hash (worked out on every core).
     hashed: Vec<HashedKey>,
     query_of: Vec<u32>,
@@ -258,8 +261,8 @@ pub struct Envs {
     found: Vec<Vec<(u32, u64)>>,
     /// Per distinct query: whether some environment asking it reads the answer.
     needed: Vec<bool>,
-    /// One environment's D_t, unpacked (`abap.product`).
-    in_d: Vec<bool>,
+    /// Per environment: whether its rules read the plays this step.
+    reads: Vec<bool>,
     /// The search's work spaces, lent to rayon's jobs and given back: a fresh one would be
     /// allocated and zeroed per job (tens per step), each as large as the history.
     scratch: Mutex<Vec<Scratch>>,
@@ -303,7 +306,8 @@ impl Envs {
             q_next: vec![0.0; e * game.joint_actions],
             mask: vec![0; e * crate::backend::mask_words(game.joint_actions)],
             near: vec![Vec::new(); e],
-            first_of: KeyMap::default(),
+            first_of: Default::default(),
+            first_odd: KeyMap::default(),
             hashed: Vec::new(),
             query_of: Vec::new(),
             queries: Vec::new(),
@@ -311,7 +315,7 @@ impl Envs {
             search_order: Vec::new(),
             found: Vec::new(),
             needed: Vec::new(),
-            in_d: Vec::new(),
+            reads: Vec::new(),
             scratch: Mutex::new(Vec::new()),
             skip: vec![false; e],
             coeff: vec![0.0; e],
@@ -368,42 +372,64 @@ impl Envs {
     /// A key whose every environment has a D_t of one joint action is not searched where BAP
     /// plays that member without a draw (`bap::needs_plays`): its answer would not be read, unless
     /// a trace records it.
-    fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool]) {
+    ///
+    /// With `fill`, each environment's answer is copied to its plays (`plays`); without it
+    /// the choice writes them (`choose_in_turn`).
+    fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool], fill: bool) {
         let m = cfg.abap.m;
         self.keys
             .par_iter()
             .with_min_len(256)
             .map(HashedKey::of)
             .collect_into_vec(&mut self.hashed);
-        let (first, of, queries) = (&mut self.first_of, &mut self.query_of, &mut self.queries);
+        // Whether each environment's rules read the plays, on every core: D is unpacked only
+        // under the option.
+        let (na, words) = (
+            self.game.joint_actions,
+            crate::backend::mask_words(self.game.joint_actions),
+        );
+        let (mask, space, record) = (&self.mask, &self.space, self.record);
+        (0..done.len())
+            .into_par_iter()
+            .with_min_len(256)
+            .map_init(Vec::new, |in_d: &mut Vec<bool>, e| {
+                if done[e] {
+                    return false;
+                }
+                let mask = &mask[e * words..(e + 1) * words];
+                let members = mask.iter().map(|w| w.count_ones() as usize).sum();
+                let product = cfg.abap.product != bap::Product::Bap && {
+                    in_d.resize(na, false);
+                    crate::backend::unpack_mask(mask, in_d);
+                    bap::by_product(space, in_d, cfg.abap.product)
+                };
+                record || (bap::needs_plays(members, cfg.abap.uninformed) && !product)
+            })
+            .collect_into_vec(&mut self.reads);
+        let (first, odd) = (&mut self.first_of, &mut self.first_odd);
+        let (of, queries) = (&mut self.query_of, &mut self.queries);
         first.clear();
+        odd.clear();
         of.clear();
         queries.clear();
-        let words = crate::backend::mask_words(self.game.joint_actions);
         let needed = &mut self.needed;
         needed.clear();
-        let in_d = &mut self.in_d;
-        for (e, k) in self.hashed.iter().enumerate() {
+        let hashed = &self.hashed;
+        for (e, k) in hashed.iter().enumerate() {
             if done[e] {
                 of.push(u32::MAX);
                 continue;
             }
             let n = queries.len() as u32;
-            let q = *first.entry(*k).or_insert(n);
+            let q = match *first.entry(k.hash()).or_insert(n) {
+                q if q == n || hashed[queries[q as usize]] == *k => q,
+                _ => *odd.entry(*k).or_insert(n),
+            };
             if q == n {
                 queries.push(e);
                 needed.push(false);
             }
-            let mask = &self.mask[e * words..(e + 1) * words];
-            let members = mask.iter().map(|w| w.count_ones() as usize).sum();
-            // D is unpacked only under the option.
-            let product = cfg.abap.product != bap::Product::Bap && {
-                in_d.resize(self.game.joint_actions, false);
-                crate::backend::unpack_mask(mask, in_d);
-                bap::by_product(&self.space, in_d, cfg.abap.product)
-            };
-            needed[q as usize] |=
-                self.record || (bap::needs_plays(members, cfg.abap.uninformed) && !product);
+            needed[q as usize] |= self.reads[e];
             of.push(q);
         }
         let keys = &self.keys;
@@ -413,12 +439,14 @@ impl Envs {
         // places are worked out before the sort, which is serial, not at each comparison.
         let order = &mut self.search_order;
         order.clear();
-        order.extend(
+        order.par_extend(
             (0..queries.len() as u32)
+                .into_par_iter()
+                .with_min_len(256)
                 .filter(|&q| needed[q as usize])
                 .map(|q| (keys[queries[q as usize]].search_place(), q)),
         );
-        order.sort_unstable();
+        order.par_sort_unstable();
         self.answers.resize_with(queries.len(), Vec::new);
         self.answers[..queries.len()]
             .iter_mut()
@@ -441,12 +469,20 @@ impl Envs {
         for (found, &(_, q)) in self.found.iter_mut().zip(order.iter()) {
             std::mem::swap(&mut self.answers[q as usize], found);
         }
-        for (e, &q) in of.iter().enumerate() {
-            self.near[e].clear();
-            if q != u32::MAX {
-                self.near[e].extend_from_slice(&self.answers[q as usize]);
-            }
+        if !fill {
+            return;
         }
+        let answers = &self.answers;
+        self.near
+            .par_iter_mut()
+            .zip(of.par_iter())
+            .with_min_len(256)
+            .for_each(|(near, &q)| {
+                near.clear();
+                if q != u32::MAX {
+                    near.extend_from_slice(&answers[q as usize]);
+                }
+            });
     }
 
     /// Puts environments back at the start configuration and the initial belief.
@@ -489,8 +525,14 @@ impl Envs {
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
         clock.lap(&mut self.phases.wall.observe, &mut self.phases.cpu.observe);
+        // Plays enter the history while learning and in an extending evaluation. In turn
+        // stands for that entry, so a frozen evaluation decides at once: its trials stay
+        // independent.
+        let record_plays = use_history && (learn || cfg.eval.history == EvalHistory::Extend);
+        let in_turn = record_plays && cfg.abap.same_key == SameKey::InTurn;
         if use_history {
-            self.nearest_plays(history, cfg, done);
+            // In turn, the choice writes each running environment's plays itself.
+            self.nearest_plays(history, cfg, done, self.record || !in_turn);
         }
         clock.lap(&mut self.phases.wall.search, &mut self.phases.cpu.search);
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
@@ -507,11 +549,7 @@ impl Envs {
             delta,
             explore,
         };
-        // Plays enter the history while learning and in an extending evaluation. In turn
-        // stands for that entry, so a frozen evaluation decides at once: its trials stay
-        // independent.
-        let record_plays = use_history && (learn || cfg.eval.history == EvalHistory::Extend);
-        if record_plays && cfg.abap.same_key == SameKey::InTurn {
+        if in_turn {
             let turns = choose_in_turn(
                 &decider,
                 &mut self.agent_rng,
