@@ -436,7 +436,7 @@ impl Envs {
         self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
         // Searched by `search_place`, not in environment order: on a saved CMU* history that
         // is a quarter faster on two threads. Each answer depends on its key alone. The
-        // places are worked out before the sort, which is serial, not at each comparison.
+        // places are worked out once before the sort, not at each comparison.
         let order = &mut self.search_order;
         order.clear();
         order.par_extend(
