@@ -15,6 +15,9 @@ use crate::belief::sparse::{Initial, SparseBelief};
 use crate::prefetch::prefetch;
 use rayon::prelude::*;
 
+/// Joint actions of a two-robot team: the reuse pass's rows of this width take the fast way.
+const ROW: usize = 16;
+
 /// How many environments ahead the loops ask for a belief's entries: each belief is two
 /// allocations of its own, and its first read would otherwise wait on memory.
 const AHEAD: usize = 4;
@@ -610,8 +613,31 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     // the table, and each action's last key is tried before it.
     w.last.clear();
     w.last.resize(na, Memo::default());
+    // A row whose every entry is updated, shares its action's count and is reached by no
+    // other belief takes each action's chain at once: the same additions, side by side.
+    let whole = (!shared.is_empty() && na == ROW && w.actions.len() == ROW).then(|| {
+        let (mut delta, mut zero) = ([0.0f32; ROW], [-0.0f32; ROW]);
+        for (a, lead) in s.leads.iter().enumerate().take(ROW) {
+            delta[a] = lead.delta;
+            // `add_step`'s later additions of 0.0 turn a -0.0 into 0.0, once; -0.0 adds nothing.
+            if lead.pushes > 1 {
+                zero[a] = 0.0;
+            }
+        }
+        (delta, zero)
+    });
     for &x in support {
         let row = (x as usize - lo) * na;
+        if let Some((delta, zero)) = &whole {
+            let unreached = (w.reached[row / 64] >> (row % 64)) & 0xFFFF == 0;
+            if unreached && shared[row..row + ROW].iter().all(|&b| b) {
+                let t: &mut [f32; ROW] = (&mut theta[row..row + ROW]).try_into().unwrap();
+                for a in 0..ROW {
+                    t[a] = (t[a] + delta[a]) + zero[a];
+                }
+                continue;
+            }
+        }
         for &a in &w.actions {
             let a = a as usize;
             let k = row + a;
