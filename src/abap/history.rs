@@ -100,6 +100,7 @@ pub struct History {
     /// held): the (slot, probability) of the plays whose key holds it. A table, not a hash
     /// map: a play's entry reads 16 states' lists and its removal 16 more, and a lookup here
     /// is one read of a table of 4 bytes per joint state (the keys' states are the game's).
+    /// Its length is one more than the largest joint state any key has held.
     places: Vec<u32>,
     lists: Vec<Postings>,
     /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
@@ -112,8 +113,6 @@ pub struct History {
     /// the first query's: how many light plays a query would measure, found by bisection.
     /// Made by the first query after the plays change.
     light: OnceLock<(usize, Vec<f64>)>,
-    /// One more than the largest joint state any key has held.
-    states: usize,
 }
 
 impl History {
@@ -133,7 +132,6 @@ impl History {
             hashes: Vec::new(),
             mixed: false,
             light: OnceLock::new(),
-            states: 0,
         }
     }
 
@@ -208,7 +206,6 @@ impl History {
         }
         self.by_norm.insert(self.norm_key(slot));
         for (x, p) in key.entries() {
-            self.states = self.states.max(x as usize + 1);
             let list = &mut self.postings_mut(x).0[bucket(p)];
             list.items.push((slot, p));
         }

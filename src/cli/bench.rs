@@ -368,25 +368,10 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                 // Env-steps per second of each phase alone.
                 let share = |x: f64| if x > 0.0 { n / x } else { 0.0 };
                 // No-Coord's own, so that what ABAP adds reads phase by phase.
-                let no_coord_phases: serde_json::Map<String, Value> = {
-                    let nn = no_coord.env_steps;
-                    let rate = |x: f64| if x > 0.0 { nn / x } else { 0.0 };
-                    no_coord
-                        .phases
-                        .wall
-                        .named()
-                        .into_iter()
-                        .map(|(k, w)| (k.to_string(), rate(w).into()))
-                        .collect()
-                };
+                let no_coord_phases = phase_rates(&no_coord.phases.wall, no_coord.env_steps);
                 let no_coord = no_coord.rate;
                 let abap = share(steps.wall.search);
-                let mut train_phases: serde_json::Map<String, Value> = steps
-                    .wall
-                    .named()
-                    .into_iter()
-                    .map(|(k, w)| (k.to_string(), share(w).into()))
-                    .collect();
+                let mut train_phases = phase_rates(&steps.wall, n);
                 train_phases.insert("history_insert".into(), share(steps.insert).into());
                 // CPU seconds over wall seconds: a phase that leaves cores idle reads below
                 // the thread count.
@@ -463,6 +448,21 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         "rows": rows,
     });
     finish(cli, a, doc)
+}
+
+/// Env-steps per second of each phase alone, over `env_steps` (0 for a phase that took no
+/// time).
+fn phase_rates(
+    wall: &caql::learn::run::PhaseTimes,
+    env_steps: f64,
+) -> serde_json::Map<String, Value> {
+    wall.named()
+        .into_iter()
+        .map(|(k, w)| {
+            let rate = if w > 0.0 { env_steps / w } else { 0.0 };
+            (k.to_string(), rate.into())
+        })
+        .collect()
 }
 
 /// Writes the summary to `--out` and, with `--json`, prints it.

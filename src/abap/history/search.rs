@@ -221,7 +221,7 @@ impl History {
         let need = q
             .entries()
             .map(|(x, _)| x as usize + 1)
-            .fold(self.states, usize::max);
+            .fold(self.places.len(), usize::max);
         if w.dense.len() < need {
             w.dense.resize(need, 0.0);
         }
