@@ -83,18 +83,36 @@ pub struct SearchCounts {
 pub struct Scratch {
     /// What the searches with this work space did.
     pub counts: SearchCounts,
-    touched: Vec<bool>,
+    /// Per slot: where the play stands in `list` and `met` (`UNMET` if not met). One table
+    /// read per posting, and the passes over the plays met then read `met` in order instead
+    /// of gathering from tables as large as the history.
+    at: Vec<u32>,
+    /// The plays met, in the order they were met.
     list: Vec<u32>,
     cand: Vec<(f64, u32)>,
     /// The m plays met of smallest partial bound (`upper_bound`).
     top: Vec<(f64, u32)>,
     values: Vec<f64>,
-    /// Per play met: its part of `s` so far, and its terms on the states walked.
-    acc: Vec<(f64, f64)>,
+    /// Beside `list`: each play met's sums over the states walked, and its norm.
+    met: Vec<Met>,
     /// The query as a dense vector over joint states (zero elsewhere).
     dense: Vec<f32>,
     /// Plays to measure in full, gathered first so that their keys are fetched together.
     measure: Vec<u32>,
+}
+
+/// `Scratch::at` of a play not met.
+const UNMET: u32 = u32::MAX;
+
+/// What the walk has summed for one play met.
+#[derive(Debug, Default, Clone, Copy)]
+struct Met {
+    /// Its part of `s` so far.
+    shared: f64,
+    /// Its terms on the states walked.
+    held: f64,
+    /// `|p|`.
+    norm: f64,
 }
 
 /// How many plays per answer the first bound reads (`History::seed_bound`).
@@ -122,7 +140,7 @@ const LIGHT_AFTER: usize = 64;
 /// history has held such a pair (`History::mixed`), it takes every play instead.
 struct Apart<'a> {
     history: &'a History,
-    touched: &'a [bool],
+    at: &'a [u32],
     m: usize,
     /// The plays left, up to `end`; started again past a run after a jump.
     range: std::collections::btree_set::Range<'a, NormKey>,
@@ -133,7 +151,7 @@ struct Apart<'a> {
 
 impl<'a> Apart<'a> {
     /// The plays of `|p|` at most `limit`.
-    fn new(history: &'a History, touched: &'a [bool], m: usize, limit: f64) -> Apart<'a> {
+    fn new(history: &'a History, at: &'a [u32], m: usize, limit: f64) -> Apart<'a> {
         let end = (
             limit.max(0.0).to_bits(),
             u64::MAX,
@@ -143,7 +161,7 @@ impl<'a> Apart<'a> {
         );
         Apart {
             history,
-            touched,
+            at,
             m,
             range: history.by_norm.range(..=end),
             end,
@@ -171,7 +189,7 @@ impl Iterator for Apart<'_> {
                     .range((Excluded(past), Included(self.end)));
                 continue;
             }
-            if self.touched[e.4 as usize] {
+            if self.at[e.4 as usize] != UNMET {
                 continue;
             }
             if key != self.key {
@@ -205,11 +223,11 @@ impl History {
         if m == 0 || n == 0 {
             return Vec::new();
         }
-        if w.touched.len() < n {
-            w.touched.resize(n, false);
-            w.acc.resize(n, (0.0, 0.0));
+        if w.at.len() < n {
+            w.at.resize(n, UNMET);
         }
         w.list.clear();
+        w.met.clear();
         w.counts.queries += 1;
         let len = q.len as usize;
         let mut order = [0usize; KEY_LEN];
@@ -269,7 +287,7 @@ impl History {
             }
             if j > 0 && left[j] >= LIGHT_AFTER {
                 let limit = self.light_limit(lacking, rest, upper);
-                if self.light_count(m, limit, &w.touched) <= left[j] / MEASURE_COST {
+                if self.light_count(m, limit, &w.at) <= left[j] / MEASURE_COST {
                     (walked_all, light) = (false, Some(limit));
                     break;
                 }
@@ -334,17 +352,16 @@ impl History {
         w.cand.clear();
         w.measure.clear();
         // The plays met that the states not walked could still bring within `upper`.
-        for &slot in &w.list {
-            let s = slot as usize;
-            let (shared, held) = w.acc[s];
-            let known = qn + self.norms[s] - 2.0 * shared;
+        for (&slot, met) in w.list.iter().zip(&w.met) {
+            let Met { shared, held, norm } = *met;
+            let known = qn + norm - 2.0 * shared;
             let near = if !walked_all {
                 // The play's terms off the walked states, by subtraction: allow for its
                 // rounding, which the bound would otherwise take for certainty.
                 // A tight lower bound is its value: the final pass measures in full every
                 // play whose value is within the m-th distance found, and reading its key
                 // here as well would read it twice. A loose one would send too many there.
-                let others = (self.norms[s] - held).max(0.0) + 1e-14 * self.norms[s];
+                let others = (norm - held).max(0.0) + 1e-14 * norm;
                 let lower = known - 2.0 * self.metric.overlap_bound(rest, others);
                 if lower > upper + MARGIN {
                     continue;
@@ -374,7 +391,7 @@ impl History {
             // Plays of one key come in a run (`Apart`): measured once.
             let mut run = (u64::MAX, u64::MAX, 0.0);
             w.measure.clear();
-            w.measure.extend(Apart::new(self, &w.touched, m, limit));
+            w.measure.extend(Apart::new(self, &w.at, m, limit));
             w.counts.light += w.measure.len() as u64;
             w.measure.iter().for_each(|&s| self.prefetch_key(s));
             for &slot in &w.measure {
@@ -395,7 +412,7 @@ impl History {
         // Plays that share no state with q are at exactly |q| + |p|: taken in increasing |p|,
         // at least m of them while fewer than m plays were met.
         if walked_all {
-            let mut apart = Apart::new(self, &w.touched, m, f64::INFINITY)
+            let mut apart = Apart::new(self, &w.at, m, f64::INFINITY)
                 .map(|slot| (qn + self.norms[slot as usize], slot));
             let before = w.cand.len();
             w.cand.extend(apart.by_ref().take(m));
@@ -412,8 +429,7 @@ impl History {
             }
         }
         for &slot in &w.list {
-            w.touched[slot as usize] = false;
-            w.acc[slot as usize] = (0.0, 0.0);
+            w.at[slot as usize] = UNMET;
         }
         // Each value is a play's distance or a lower bound on it: the m smallest are measured
         // first, then every other whose value is within the m-th distance found.
@@ -456,20 +472,29 @@ impl History {
     fn walk(&self, list: &[(u32, f32)], qx: f32, w: &mut Scratch) {
         // A play's first meeting is recorded without a branch: whether it was met before is a
         // coin toss that a predicted branch loses about half the time.
-        let mut len = w.list.len();
+        let before = w.list.len();
+        let mut len = before;
         w.counts.postings += list.len() as u64;
         w.list.resize(len + list.len(), 0);
+        // Zeroed room for every posting to be a new play.
+        w.met.resize(len + list.len(), Met::default());
         for &(slot, px) in list {
             let s = slot as usize;
             prefetch(&self.norms[s]);
+            let known = w.at[s];
+            let i = if known == UNMET { len } else { known as usize };
+            w.at[s] = i as u32;
             w.list[len] = slot;
-            len += !w.touched[s] as usize;
-            w.touched[s] = true;
-            let a = &mut w.acc[s];
-            a.0 += self.metric.shared(qx, px);
-            a.1 += self.metric.term(px, 0.0);
+            len += (known == UNMET) as usize;
+            let a = &mut w.met[i];
+            a.shared += self.metric.shared(qx, px);
+            a.held += self.metric.term(px, 0.0);
         }
         w.list.truncate(len);
+        w.met.truncate(len);
+        for (a, &slot) in w.met[before..].iter_mut().zip(&w.list[before..]) {
+            a.norm = self.norms[slot as usize];
+        }
     }
 
     /// Asks the cache for a play's key ahead of its reading: the keys a query measures lie
@@ -496,16 +521,16 @@ impl History {
 
     /// How many plays of `|p|` at most `limit` `Apart` would take (met or not, unless m is not
     /// the one `light` was made for).
-    fn light_count(&self, m: usize, limit: f64, touched: &[bool]) -> usize {
+    fn light_count(&self, m: usize, limit: f64, at: &[u32]) -> usize {
         let (built_for, norms) = self.light.get_or_init(|| {
-            let none_met = vec![false; self.plays.len()];
+            let none_met = vec![UNMET; self.plays.len()];
             let taken = Apart::new(self, &none_met, m, f64::INFINITY);
             (m, taken.map(|s| self.norms[s as usize]).collect())
         });
         if *built_for == m {
             norms.partition_point(|&n| n <= limit)
         } else {
-            Apart::new(self, touched, m, limit).count()
+            Apart::new(self, at, m, limit).count()
         }
     }
 
@@ -573,8 +598,8 @@ impl History {
         // where selecting from all of them would move every one.
         let top = &mut w.top;
         top.clear();
-        for &s in &w.list {
-            let v = qn + self.norms[s as usize] - 2.0 * w.acc[s as usize].0;
+        for (&s, met) in w.list.iter().zip(&w.met) {
+            let v = qn + met.norm - 2.0 * met.shared;
             if top.len() == m {
                 if v >= top[m - 1].0 {
                     continue;
