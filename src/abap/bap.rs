@@ -117,8 +117,28 @@ pub fn check_k(k: usize, m: usize, agents: usize) -> Result<(), String> {
     Ok(())
 }
 
-/// Draws `k` of `0..m` without replacement (partial Fisher-Yates).
-fn sample(m: usize, k: usize, rng: &mut Stream) -> Vec<usize> {
+/// The most draws `sample` makes on the stack.
+const SMALL: usize = 16;
+
+/// `k` draws of `0..m`, on the stack when there are few (every decision makes one).
+pub enum Sampled {
+    Small([usize; SMALL], usize),
+    Large(Vec<usize>),
+}
+
+impl std::ops::Deref for Sampled {
+    type Target = [usize];
+    fn deref(&self) -> &[usize] {
+        match self {
+            Sampled::Small(a, k) => &a[..*k],
+            Sampled::Large(v) => v,
+        }
+    }
+}
+
+/// `sample`'s draws by shuffling the whole of `0..m` (its reference, and its way for many
+/// draws).
+pub fn sample_by_shuffle(m: usize, k: usize, rng: &mut Stream) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..m).collect();
     for i in 0..k {
         let j = i + rng.below(m - i);
@@ -128,10 +148,47 @@ fn sample(m: usize, k: usize, rng: &mut Stream) -> Vec<usize> {
     idx
 }
 
+/// Draws `k` of `0..m` without replacement (partial Fisher-Yates). For few draws the shuffle
+/// keeps only the places it moved, at most k of them, so nothing of size m is built; the
+/// draws are the same either way.
+pub fn sample(m: usize, k: usize, rng: &mut Stream) -> Sampled {
+    if k > SMALL {
+        return Sampled::Large(sample_by_shuffle(m, k, rng));
+    }
+    // (place, value) of the places past i that a swap has moved.
+    let mut moved = [(0usize, 0usize); SMALL];
+    let mut n = 0;
+    let mut out = [0usize; SMALL];
+    for i in 0..k {
+        let j = i + rng.below(m - i);
+        let at =
+            |p: usize, moved: &[(usize, usize)]| moved.iter().find(|e| e.0 == p).map_or(p, |e| e.1);
+        let (vi, vj) = (at(i, &moved[..n]), at(j, &moved[..n]));
+        out[i] = vj;
+        // Place i is never read again; place j now holds i's value.
+        match moved[..n].iter_mut().find(|e| e.0 == j) {
+            Some(e) => e.1 = vi,
+            None => {
+                moved[n] = (j, vi);
+                n += 1;
+            }
+        }
+    }
+    Sampled::Small(out, k)
+}
+
 /// Best response in the virtual game to the sampled profiles, ties uniformly at random; also
 /// whether no sample could be completed into D (the uninformed case).
 fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> (usize, bool) {
-    let mut score = vec![0usize; d.space.own];
+    const ON_STACK: usize = 64;
+    let mut stack = [0usize; ON_STACK];
+    let mut heap = Vec::new();
+    let score = if d.space.own <= ON_STACK {
+        &mut stack[..d.space.own]
+    } else {
+        heap.resize(d.space.own, 0);
+        &mut heap[..]
+    };
     for &s in sampled {
         let u = d.plays[s].0;
         for (a, sc) in score.iter_mut().enumerate() {
@@ -147,8 +204,12 @@ fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> (usize, b
             return (d.space.part(u as u32, d.agent), true);
         }
     }
-    let ties: Vec<usize> = (0..d.space.own).filter(|&a| score[a] == top).collect();
-    (ties[rng.below(ties.len())], top == 0)
+    let ties = || (0..d.space.own).filter(|&a| score[a] == top);
+    let r = rng.below(ties().count());
+    (
+        ties().nth(r).expect("the draw is below the count"),
+        top == 0,
+    )
 }
 
 /// Which branch of BAP chose an action (for `caql trace`).

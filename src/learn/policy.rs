@@ -41,13 +41,14 @@ fn boltzmann(s: &Shared, agent: usize, tau: f64, rng: &mut Stream) -> usize {
     s.space.own - 1
 }
 
-fn uniform_among(mask: impl Iterator<Item = bool>, rng: &mut Stream) -> u32 {
-    let members: Vec<u32> = mask
-        .enumerate()
+fn uniform_among(mask: impl Iterator<Item = bool> + Clone, rng: &mut Stream) -> u32 {
+    // Counted, then walked to the drawn one: no list of members per decision.
+    let r = rng.below(mask.clone().filter(|&m| m).count());
+    mask.enumerate()
         .filter(|e| e.1)
+        .nth(r)
         .map(|e| e.0 as u32)
-        .collect();
-    members[rng.below(members.len())]
+        .expect("the draw is below the count")
 }
 
 /// Its own part of the lowest-numbered member of D (`fixed`); `None` if D is empty.
@@ -103,9 +104,10 @@ fn own_action(
     rng: &mut Stream,
 ) -> (usize, Why) {
     let space = s.space;
-    let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let greedy =
-        |rng: &mut Stream| space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), agent);
+    let greedy = |rng: &mut Stream| {
+        let max = s.q.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        space.part(uniform_among(s.q.iter().map(|&v| v == max), rng), agent)
+    };
     let a = match rule {
         Rule::Caql => {
             if bap::by_product(&space, in_d, s.product) {

@@ -346,3 +346,24 @@ fn product_sets_are_played_without_the_plays_when_asked() {
     }
     assert_eq!(seen.len(), 4, "drew {seen:?} of D's four members");
 }
+
+#[test]
+fn a_few_draws_are_the_whole_shuffles_draws() {
+    // The stack path keeps only the places it moved; a slip in it would draw a repeat or
+    // another sequence than the shuffle of all of 0..m.
+    for m in 1..40usize {
+        for k in 0..=m.min(20) {
+            for seed in 0..8u64 {
+                let (mut a, mut b) = (Stream::new(seed, 7), Stream::new(seed, 7));
+                let few = bap::sample(m, k, &mut a);
+                let whole = bap::sample_by_shuffle(m, k, &mut b);
+                assert_eq!(&few[..], &whole[..], "m = {m}, k = {k}, seed = {seed}");
+                assert_eq!(
+                    a.below(1 << 20),
+                    b.below(1 << 20),
+                    "the streams moved alike"
+                );
+            }
+        }
+    }
+}
