@@ -274,12 +274,17 @@ impl History {
         // are few and light: the largest `|p|` such a play can have.
         let mut light = None;
         let mut recheck = upper / 2.0;
+        // Whether `at` holds the plays met: the first list meets each play once, so its walk
+        // appends them without it, and they are placed only if something reads it.
+        let mut placed = false;
         for (j, &i) in order[..len].iter().enumerate() {
             if lacking > upper + MARGIN {
                 walked_all = false;
                 break;
             }
             if j == 1 {
+                Self::place(w);
+                placed = true;
                 for k in (1..len).rev() {
                     lists[k] = self.postings(q.idx[order[k]]);
                     left[k] = left[k + 1] + lists[k].map_or(0, Postings::len);
@@ -323,7 +328,7 @@ impl History {
             // where many postings lie in the buckets around it, the bound they give may leave
             // those unwalked.
             let home = bucket(qx);
-            self.walk(lists.0[home].live(), qx, w);
+            self.walk(lists.0[home].live(), qx, j == 0, w);
             let r = reach(upper);
             let around: usize = (0..BUCKETS)
                 .filter(|&b| b != home && within(b, r))
@@ -335,7 +340,7 @@ impl History {
             let r = reach(upper);
             for (b, list) in lists.0.iter().enumerate() {
                 if b != home && within(b, r) {
-                    self.walk(list.live(), qx, w);
+                    self.walk(list.live(), qx, j == 0, w);
                 }
             }
             // The bound costs a pass over the plays met, so it is sought again only once
@@ -347,6 +352,10 @@ impl History {
             }
         }
         w.counts.met += w.list.len() as u64;
+        if !placed && (walked_all || light.is_some()) {
+            Self::place(w);
+            placed = true;
+        }
         w.counts.walked_all += walked_all as u64;
         w.counts.light_stops += light.is_some() as u64;
         w.cand.clear();
@@ -428,8 +437,10 @@ impl History {
                 w.cand.extend(apart.take_while(|c| c.0 <= limit));
             }
         }
-        for &slot in &w.list {
-            w.at[slot as usize] = UNMET;
+        if placed {
+            for &slot in &w.list {
+                w.at[slot as usize] = UNMET;
+            }
         }
         // Each value is a play's distance or a lower bound on it: the m smallest are measured
         // first, then every other whose value is within the m-th distance found.
@@ -469,7 +480,18 @@ impl History {
 
     /// Adds one bucket's postings (state probability `qx` in the query) to the plays met.
     #[inline]
-    fn walk(&self, list: &[(u32, f32)], qx: f32, w: &mut Scratch) {
+    fn walk(&self, list: &[(u32, f32)], qx: f32, first: bool, w: &mut Scratch) {
+        if first {
+            // Every posting of the first list is a play not met yet.
+            w.counts.postings += list.len() as u64;
+            w.list.extend(list.iter().map(|&(slot, _)| slot));
+            w.met.extend(list.iter().map(|&(slot, px)| Met {
+                shared: self.metric.shared(qx, px),
+                held: self.metric.term(px, 0.0),
+                norm: self.norms[slot as usize],
+            }));
+            return;
+        }
         // A play's first meeting is recorded without a branch: whether it was met before is a
         // coin toss that a predicted branch loses about half the time.
         let before = w.list.len();
@@ -494,6 +516,13 @@ impl History {
         w.met.truncate(len);
         for (a, &slot) in w.met[before..].iter_mut().zip(&w.list[before..]) {
             a.norm = self.norms[slot as usize];
+        }
+    }
+
+    /// Records in `at` where each play met stands.
+    fn place(w: &mut Scratch) {
+        for (i, &slot) in w.list.iter().enumerate() {
+            w.at[slot as usize] = i as u32;
         }
     }
 
