@@ -47,7 +47,7 @@ impl BeliefKey {
     /// to `ON_STACK` entries: the `KEY_LEN`-th entry in rank order is selected, and one pass in
     /// the belief's own order keeps it and those ranked before it, already by index.
     pub fn top(idx: &[u32], p: &[f32]) -> BeliefKey {
-        const ON_STACK: usize = 64;
+        const ON_STACK: usize = 256;
         debug_assert!(
             idx.windows(2).all(|w| w[0] < w[1]),
             "a belief's states increase"

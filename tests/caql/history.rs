@@ -183,8 +183,8 @@ fn many_copies_of_a_key_apart_from_the_query_answer_as_a_scan() {
 fn a_key_is_the_largest_entries_ties_to_the_lower_state() {
     let mut rng = Stream::new(11, 0);
     for _ in 0..1000 {
-        // Past 64 entries the selection works on the heap.
-        let n = rng.below(100);
+        // Past 256 entries the selection works on the heap.
+        let n = rng.below(300);
         let idx: Vec<u32> = (0..n as u32).map(|i| i * 3 + rng.below(3) as u32).collect();
         // Coarse values so that ties at the cut really occur.
         let p: Vec<f32> = (0..n).map(|_| rng.below(6) as f32 / 5.0).collect();
