@@ -149,7 +149,7 @@ pub struct HashedKey {
 
 impl HashedKey {
     /// The hash alone, for a map that holds a small entry per key and compares keys itself
-    /// (`HashMap<u64, _, BuildHasherDefault<Prehashed>>`).
+    /// (`HashMap64`).
     pub fn hash(&self) -> u64 {
         self.hash
     }
@@ -188,6 +188,9 @@ impl Hasher for Prehashed {
 
 /// A map from keys whose hashes were worked out beforehand.
 pub type KeyMap<V> = HashMap<HashedKey, V, BuildHasherDefault<Prehashed>>;
+
+/// A map from keys' hashes alone (`HashedKey::hash`), whose user compares the keys itself.
+pub type HashMap64<V> = HashMap<u64, V, BuildHasherDefault<Prehashed>>;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -629,7 +629,8 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     for &x in support {
         let row = (x as usize - lo) * na;
         if let Some((delta, zero)) = &whole {
-            let unreached = (w.reached[row / 64] >> (row % 64)) & 0xFFFF == 0;
+            // Rows of 16 start at a multiple of 16, so a row's bits lie in one word.
+            let unreached = (w.reached[row / 64] >> (row % 64)) & ((1 << ROW) - 1) == 0;
             if unreached && shared[row..row + ROW].iter().all(|&b| b) {
                 let t: &mut [f32; ROW] = (&mut theta[row..row + ROW]).try_into().unwrap();
                 for a in 0..ROW {

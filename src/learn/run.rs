@@ -4,7 +4,7 @@
 use super::policy::{self, Shared, Why};
 use crate::abap::bap::{self, JointSpace};
 use crate::abap::history::{History, Play, Scratch};
-use crate::abap::key::{BeliefKey, HashedKey, KeyMap, Prehashed};
+use crate::abap::key::{BeliefKey, HashMap64, HashedKey, KeyMap};
 use crate::backend::{Backend, UpdateForm};
 use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
@@ -247,7 +247,7 @@ pub struct Envs {
     /// hash; 12 bytes an entry, where a whole key is 144), the keys whose hash an unequal key
     /// took first (`first_odd`, empty but for a 64-bit collision), each environment's query,
     /// and each query's answer.
-    first_of: std::collections::HashMap<u64, u32, std::hash::BuildHasherDefault<Prehashed>>,
+    first_of: HashMap64<u32>,
     first_odd: KeyMap<u32>,
     /// Each environment's key with its hash (worked out on every core).
     hashed: Vec<HashedKey>,
