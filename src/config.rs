@@ -667,8 +667,8 @@ fn merge(base: &mut toml::Value, patch: toml::Value, path: &str, origin: &str) -
                 return Err(Error::invalid(
                     origin,
                     format!(
-                        "key '{path}' must be a {}, not {} '{}'",
-                        b.type_str(),
+                        "key '{path}' must be {}, not {} '{}'",
+                        with_article(b.type_str()),
                         p.type_str(),
                         p
                     ),
@@ -681,4 +681,10 @@ fn merge(base: &mut toml::Value, patch: toml::Value, path: &str, origin: &str) -
             Ok(())
         }
     }
+}
+
+/// "an integer", "a string": a TOML type's name as the errors write it.
+fn with_article(name: &str) -> String {
+    let vowel = name.starts_with(['a', 'e', 'i', 'o', 'u']);
+    format!("{} {name}", if vowel { "an" } else { "a" })
 }

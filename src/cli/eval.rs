@@ -103,6 +103,18 @@ pub(crate) fn load_run(run: &Path, set: &[String], rules: Option<&str>) -> Resul
     } else {
         run.join("params.bin")
     };
+    // An interrupted run has a checkpoint but no final parameters yet.
+    if !run.is_file() && !params.exists() && run.join("checkpoint.bin").exists() {
+        return Err(Error::invalid(
+            params.display().to_string(),
+            format!(
+                "missing: the run was interrupted; give {} to use its checkpoint, or finish it with caql train --resume {}",
+                run.join("checkpoint.bin").display(),
+                run.display()
+            ),
+        )
+        .into());
+    }
     let checkpoint::Saved {
         header,
         theta,

@@ -519,6 +519,14 @@ fn an_early_ctrl_c_still_writes_a_checkpoint() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(cut.join("checkpoint.bin").exists() && cut.join("config.toml").exists());
+    // The folder has no params.bin yet: eval says where the checkpoint is.
+    let ev = caql_cmd().arg("eval").arg(&cut).output().unwrap();
+    let err = String::from_utf8_lossy(&ev.stderr);
+    assert_eq!(ev.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("interrupted") && err.contains("checkpoint.bin") && err.lines().count() == 1,
+        "{err}"
+    );
     let st = caql_cmd()
         .args(["train", "--resume"])
         .arg(&cut)
