@@ -453,7 +453,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
 /// Env-steps per second of each phase alone, over `env_steps` (0 for a phase that took no
 /// time).
 fn phase_rates(
-    wall: &caql::learn::run::PhaseTimes,
+    wall: &caql::learn::phases::PhaseTimes,
     env_steps: f64,
 ) -> serde_json::Map<String, Value> {
     wall.named()
