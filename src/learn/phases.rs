@@ -1,5 +1,5 @@
 //! Where a step's time goes: each phase of `Envs::step` (`super::run`) on the wall clock and
-//! on the process's CPU clock, as `caql bench` and the run's curve report them.
+//! on the process's CPU clock, as `caql bench` reports them.
 
 /// Seconds per phase of `Envs::step`, summed over steps, on one clock.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
