@@ -219,6 +219,24 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         )
         .into());
     }
+    // Checked before a device is opened: a bad flag should cost nothing.
+    if let Some(q) = &a.quality {
+        if !(q.share > 0.0 && q.share <= 1.5) {
+            return Err(Error::invalid("--quality", "must be a share in (0, 1.5]").into());
+        }
+        if q.seeds.is_empty() {
+            return Err(Error::invalid("--quality-seeds", "name at least one seed").into());
+        }
+        for (flag, v) in [
+            ("--quality-every", q.every),
+            ("--quality-budget", q.budget),
+            ("--quality-trials", q.trials as u64),
+        ] {
+            if v == 0 {
+                return Err(Error::invalid(flag, "must be at least 1").into());
+            }
+        }
+    }
     let mut devices = vec![];
     match cli.backend.name() {
         "cpu" => devices.push(Device::Cpu),
@@ -241,19 +259,6 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         return finish(cli, a, doc);
     }
     if let Some(q) = &a.quality {
-        if !(q.share > 0.0 && q.share <= 1.5) {
-            return Err(Error::invalid("--quality", "must be a share in (0, 1.5]").into());
-        }
-        if q.seeds.is_empty() {
-            return Err(Error::invalid("--quality-seeds", "name at least one seed").into());
-        }
-        if q.every == 0 || q.budget == 0 || q.trials == 0 {
-            return Err(Error::invalid(
-                "--quality-every",
-                "--quality-every, --quality-budget and --quality-trials must be at least 1",
-            )
-            .into());
-        }
         let mut rows = Vec::new();
         for dev in &devices {
             for s in &a.scenarios {

@@ -340,6 +340,15 @@ fn bad_input_second_pass_messages() {
             vec!["plot", empty_run.to_str().unwrap(), "-o", "x.png"],
             "no rows",
         ),
+        // Checked before a device is opened, so the error is the only line.
+        (
+            vec!["bench", "--quality", "0.9", "--quality-trials", "0"],
+            "--quality-trials",
+        ),
+        (
+            vec!["bench", "--quality", "0.9", "--quality-budget", "0"],
+            "--quality-budget",
+        ),
     ];
     for (args, want) in cases {
         let (code, _, err) = caql(&args);
