@@ -207,8 +207,9 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
     Ok(())
 }
 
-/// Mean over seeds of each figure, and the seeds' spread of the return.
-fn over_seeds(stats: &[&EvalStats]) -> serde_json::Value {
+/// Mean over seeds of each figure, the seeds' spread of the return, and each seed's own
+/// figures (`stats` in the order of `seeds`), so that a claim can be checked seed by seed.
+fn over_seeds(stats: &[&EvalStats], seeds: &[u64]) -> serde_json::Value {
     let n = stats.len() as f64;
     let mean = |f: &dyn Fn(&EvalStats) -> f64| stats.iter().map(|s| f(s)).sum::<f64>() / n;
     let ret = mean(&|s| s.mean_return);
@@ -227,6 +228,13 @@ fn over_seeds(stats: &[&EvalStats]) -> serde_json::Value {
         "collisions_per_trial": mean(&|s| s.collisions_per_trial),
         "conflict_steps": mean(&|s| s.conflict_steps),
         "trials_per_seed": stats[0].trials,
+        "per_seed": seeds.iter().zip(stats).map(|(seed, s)| serde_json::json!({
+            "seed": seed,
+            "return": s.mean_return,
+            "success": s.success,
+            "coordination": s.coordination,
+            "collisions_per_trial": s.collisions_per_trial,
+        })).collect::<Vec<_>>(),
     })
 }
 
@@ -263,13 +271,13 @@ fn summary(
             rows.push(serde_json::json!({
                 "partner": x.name(),
                 "learnt": {
-                    "caql+caql": over_seeds(&own_of(sc.id, &[Rule::Caql, Rule::Caql])),
-                    "x+x": over_seeds(&own_of(sc.id, &xx)),
-                    "caql+x": over_seeds(&own_of(sc.id, &cx)),
+                    "caql+caql": over_seeds(&own_of(sc.id, &[Rule::Caql, Rule::Caql]), seeds),
+                    "x+x": over_seeds(&own_of(sc.id, &xx), seeds),
+                    "caql+x": over_seeds(&own_of(sc.id, &cx), seeds),
                 },
                 "on_caql_theta": {
-                    "x+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(xx).name())),
-                    "caql+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(cx).name())),
+                    "x+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(xx).name()), seeds),
+                    "caql+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(cx).name()), seeds),
                 },
             }));
         }
@@ -344,6 +352,56 @@ fn table_md(doc: &serde_json::Value) -> String {
             );
         }
         let _ = writeln!(s);
+        if seeds.len() > 1 {
+            per_seed_md(&mut s, m, &seeds);
+        }
     }
     s
+}
+
+/// One map's returns (and success) seed by seed: a row per team and way of judging.
+fn per_seed_md(s: &mut String, m: &serde_json::Value, seeds: &[String]) {
+    let _ = writeln!(
+        s,
+        "{} per seed: return (success)\n\n| team | {} |\n|---|{}",
+        m["label"].as_str().unwrap_or("?"),
+        seeds
+            .iter()
+            .map(|x| format!("seed {x}"))
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(seeds.len())
+    );
+    let row = |s: &mut String, name: &str, v: &serde_json::Value| {
+        let cells: Vec<String> = v["per_seed"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|c| {
+                let f = |k: &str| c[k].as_f64().unwrap_or(f64::NAN);
+                format!("{:.3} ({:.1}%)", f("return"), 100.0 * f("success"))
+            })
+            .collect();
+        let _ = writeln!(s, "| {name} | {} |", cells.join(" | "));
+    };
+    let rows = m["rows"].as_array().map_or(&[][..], Vec::as_slice);
+    if let Some(first) = rows.first() {
+        row(s, "CAQL+CAQL", &first["learnt"]["caql+caql"]);
+    }
+    for r in rows {
+        let x = r["partner"].as_str().unwrap_or("?");
+        row(s, &format!("{x}+{x}, learnt"), &r["learnt"]["x+x"]);
+        row(s, &format!("CAQL+{x}, learnt"), &r["learnt"]["caql+x"]);
+        row(
+            s,
+            &format!("{x}+{x} on CAQL's theta"),
+            &r["on_caql_theta"]["x+x"],
+        );
+        row(
+            s,
+            &format!("CAQL+{x} on CAQL's theta"),
+            &r["on_caql_theta"]["caql+x"],
+        );
+    }
+    let _ = writeln!(s);
 }

@@ -108,3 +108,51 @@ fn team_rules_are_checked_against_the_team() {
     assert_eq!(ok.team(), Team::Rules(vec![Rule::Caql, Rule::Stubborn]));
     assert_eq!(Config::default().team(), Team::All(Method::Caql));
 }
+
+/// `caql teams` keeps each seed's figures beside their mean, in seed order, and prints them.
+#[test]
+fn teams_report_each_seed() {
+    let dir = super::cli::scratch("teams-seeds");
+    let (code, out, err) = super::cli::caql(&[
+        "--quiet",
+        "--backend",
+        "cpu",
+        "teams",
+        "--quick",
+        "--scenarios",
+        "isr",
+        "--partners",
+        "fixed",
+        "--seeds",
+        "3,1",
+        "--set",
+        "learn.transitions=2000",
+        "--set",
+        "eval.trials=20",
+        "-o",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("| team | seed 3 | seed 1 |"), "{out}");
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("teams.json")).unwrap()).unwrap();
+    let row = &doc["scenarios"][0]["rows"][0];
+    for cell in [&row["learnt"]["caql+x"], &row["on_caql_theta"]["x+x"]] {
+        let each = cell["per_seed"].as_array().unwrap();
+        let seeds: Vec<u64> = each.iter().map(|c| c["seed"].as_u64().unwrap()).collect();
+        assert_eq!(seeds, [3, 1]);
+        let mean = each
+            .iter()
+            .map(|c| c["return"].as_f64().unwrap())
+            .sum::<f64>()
+            / 2.0;
+        assert!(
+            (mean - cell["return"].as_f64().unwrap()).abs() < 1e-12,
+            "{cell}"
+        );
+    }
+    // Different seeds learn differently: the per-seed figures are each seed's own.
+    let learnt = row["learnt"]["caql+caql"]["per_seed"].as_array().unwrap();
+    assert_ne!(learnt[0]["return"], learnt[1]["return"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
