@@ -208,8 +208,9 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
 }
 
 /// Mean over seeds of each figure, the seeds' spread of the return, and each seed's own
-/// figures (`stats` in the order of `seeds`), so that a claim can be checked seed by seed.
-fn over_seeds(stats: &[&EvalStats], seeds: &[u64]) -> serde_json::Value {
+/// figures, so that a claim can be checked seed by seed.
+fn over_seeds(by_seed: &[(u64, &EvalStats)]) -> serde_json::Value {
+    let stats: Vec<&EvalStats> = by_seed.iter().map(|&(_, s)| s).collect();
     let n = stats.len() as f64;
     let mean = |f: &dyn Fn(&EvalStats) -> f64| stats.iter().map(|s| f(s)).sum::<f64>() / n;
     let ret = mean(&|s| s.mean_return);
@@ -228,7 +229,7 @@ fn over_seeds(stats: &[&EvalStats], seeds: &[u64]) -> serde_json::Value {
         "collisions_per_trial": mean(&|s| s.collisions_per_trial),
         "conflict_steps": mean(&|s| s.conflict_steps),
         "trials_per_seed": stats[0].trials,
-        "per_seed": seeds.iter().zip(stats).map(|(seed, s)| serde_json::json!({
+        "per_seed": by_seed.iter().map(|(seed, s)| serde_json::json!({
             "seed": seed,
             "return": s.mean_return,
             "success": s.success,
@@ -247,20 +248,25 @@ fn summary(
     a: &TeamsArgs,
     wall: f64,
 ) -> serde_json::Value {
-    let own_of = |sc: &str, rules: &[Rule]| -> Vec<&EvalStats> {
+    let own_of = |sc: &str, rules: &[Rule]| -> Vec<(u64, &EvalStats)> {
         learners
             .iter()
             .zip(done)
             .filter(|(l, _)| l.sc.id == sc && l.rules == rules)
-            .map(|(_, d)| &d.own)
+            .map(|(l, d)| (l.seed, &d.own))
             .collect()
     };
-    let on_caql_of = |sc: &str, team: &str| -> Vec<&EvalStats> {
+    let on_caql_of = |sc: &str, team: &str| -> Vec<(u64, &EvalStats)> {
         learners
             .iter()
             .zip(done)
             .filter(|(l, _)| l.sc.id == sc)
-            .flat_map(|(_, d)| d.on_theta.iter().filter(|(t, _)| t == team).map(|(_, s)| s))
+            .flat_map(|(l, d)| {
+                d.on_theta
+                    .iter()
+                    .filter(|(t, _)| t == team)
+                    .map(|(_, s)| (l.seed, s))
+            })
             .collect()
     };
     let mut maps = Vec::new();
@@ -271,13 +277,13 @@ fn summary(
             rows.push(serde_json::json!({
                 "partner": x.name(),
                 "learnt": {
-                    "caql+caql": over_seeds(&own_of(sc.id, &[Rule::Caql, Rule::Caql]), seeds),
-                    "x+x": over_seeds(&own_of(sc.id, &xx), seeds),
-                    "caql+x": over_seeds(&own_of(sc.id, &cx), seeds),
+                    "caql+caql": over_seeds(&own_of(sc.id, &[Rule::Caql, Rule::Caql])),
+                    "x+x": over_seeds(&own_of(sc.id, &xx)),
+                    "caql+x": over_seeds(&own_of(sc.id, &cx)),
                 },
                 "on_caql_theta": {
-                    "x+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(xx).name()), seeds),
-                    "caql+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(cx).name()), seeds),
+                    "x+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(xx).name())),
+                    "caql+x": over_seeds(&on_caql_of(sc.id, &Team::Rules(cx).name())),
                 },
             }));
         }

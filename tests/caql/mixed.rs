@@ -154,5 +154,20 @@ fn teams_report_each_seed() {
     // Different seeds learn differently: the per-seed figures are each seed's own.
     let learnt = row["learnt"]["caql+caql"]["per_seed"].as_array().unwrap();
     assert_ne!(learnt[0]["return"], learnt[1]["return"]);
+    // And each is the one `caql eval` gives on that seed's run folder.
+    for c in learnt {
+        let run = dir.join(format!("runs/isr-caql+caql-s{}", c["seed"]));
+        let (code, out, err) = super::cli::caql(&[
+            "--quiet",
+            "--backend",
+            "cpu",
+            "eval",
+            "--json",
+            run.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let eval: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(eval["stats"]["mean_return"], c["return"], "{c}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
