@@ -254,6 +254,19 @@ pub struct AbapConfig {
     /// `own-part-of-d`).
     #[serde(default)]
     pub product: crate::abap::bap::Product,
+    /// The nearest-play search: `exact`, or `approximate` (the nearest among the newest plays
+    /// near the query's most probable state; docs/model.md, "Coordination").
+    #[serde(default)]
+    pub search: Search,
+}
+
+/// Which nearest-play search ABAP asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Search {
+    #[default]
+    Exact,
+    Approximate,
 }
 
 /// Environments of one step whose beliefs share a key (every environment just reset shares the
@@ -369,6 +382,7 @@ impl Default for Config {
                 uninformed: default_uninformed(),
                 same_key: SameKey::default(),
                 product: Default::default(),
+                search: Search::default(),
             },
             eval: EvalConfig {
                 trials: 2000,

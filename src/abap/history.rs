@@ -8,6 +8,7 @@ use std::sync::OnceLock;
 
 use super::key::{BeliefKey, KeyBits, Metric};
 
+mod approximate;
 mod search;
 pub use search::{Near, Scratch, SearchCounts};
 

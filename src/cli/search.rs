@@ -75,6 +75,16 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
                 .map_init(Scratch::default, |w, q| history.nearest_in(q, m, w).len())
                 .sum()
         });
+        // The approximate search (`abap.search = "approximate"`): its time, and how often it
+        // gives the exact answer, or at least the joint actions BAP reads from it.
+        let approx = timed(seconds, || {
+            let mut w = Scratch::default();
+            queries
+                .iter()
+                .map(|q| history.nearest_approx_in(q, m, &mut w).len())
+                .sum()
+        });
+        let agreement = agreement(history, &queries, m);
         // The newest plays entering the history as training pushes them (one at a time, the
         // oldest evicted once full): serial in training, beside the filter. Pushed once before
         // the clock starts, so that the lists have grown as they have in training.
@@ -102,10 +112,43 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
             "us_per_query_one_thread_in_arrival_order": 1e6 * one_arrived / queries.len() as f64,
             "us_per_query_asked_again": 1e6 * (twice - one).max(0.0) / queries.len() as f64,
             "per_query": per_query(&w.counts),
+            "approximate": {
+                "us_per_query_one_thread": 1e6 * approx / queries.len() as f64,
+                "answers_equal": agreement.0,
+                "joint_actions_equal": agreement.1,
+                "plays_shared": agreement.2,
+            },
             "threads": rayon::current_num_threads(),
         }));
     }
     Ok(rows)
+}
+
+/// Over `queries`, against the exact search: the share of approximate answers that hold the
+/// exact one's plays in its order, the share that hold the same joint actions as many times each (all that BAP
+/// reads), and the mean share of the exact answer's plays it holds.
+fn agreement(history: &History, queries: &[BeliefKey], m: usize) -> (f64, f64, f64) {
+    let (mut equal, mut actions, mut shared) = (0usize, 0usize, 0.0f64);
+    let mut w = Scratch::default();
+    for q in queries {
+        let exact = history.nearest_in(q, m, &mut w);
+        let approx = history.nearest_approx_in(q, m, &mut w);
+        let slots = |a: &[caql::abap::history::Near]| a.iter().map(|n| n.slot).collect::<Vec<_>>();
+        equal += (slots(&exact) == slots(&approx)) as usize;
+        let joint = |a: &[caql::abap::history::Near]| {
+            let mut v: Vec<u32> = a.iter().map(|n| history.play(n.slot).action).collect();
+            v.sort_unstable();
+            v
+        };
+        actions += (joint(&exact) == joint(&approx)) as usize;
+        let kept = exact
+            .iter()
+            .filter(|e| approx.iter().any(|a| a.slot == e.slot))
+            .count();
+        shared += kept as f64 / exact.len().max(1) as f64;
+    }
+    let n = queries.len().max(1) as f64;
+    (equal as f64 / n, actions as f64 / n, shared / n)
 }
 
 /// The searches' counts as means per query.
@@ -141,8 +184,9 @@ fn timed(seconds: f64, mut f: impl FnMut() -> usize) -> f64 {
 pub fn describe(row: &Value) -> String {
     let q = |k: &str| row["per_query"][k].as_f64().unwrap_or(0.0);
     let m = row["m"].as_f64().unwrap_or(0.0);
+    let a = |k: &str| row["approximate"][k].as_f64().unwrap_or(0.0);
     format!(
-        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread ({:.2} us a query, {:.2} asked again at once, {:.2} in the order they arrived), {:.0} on {}; {:.0} plays/s entering the history; per query {:.1} postings walked, {:.1} plays met, {:.1} keys read in full",
+        "search over {} plays (m = {}), the {} after them as queries ({} distinct): {:.0} queries/s on one thread ({:.2} us a query, {:.2} asked again at once, {:.2} in the order they arrived), {:.0} on {}; {:.0} plays/s entering the history; per query {:.1} postings walked, {:.1} plays met, {:.1} keys read in full; approximate search {:.2} us a query, its answer the exact one for {:.1}% of queries, the same joint actions for {:.1}%, {:.1}% of the exact plays",
         row["plays"],
         row["m"],
         row["newest"],
@@ -162,5 +206,9 @@ pub fn describe(row: &Value) -> String {
             + q("light_plays_measured")
             + q("final_distances")
             + m * q("upper_bounds"),
+        a("us_per_query_one_thread"),
+        100.0 * a("answers_equal"),
+        100.0 * a("joint_actions_equal"),
+        100.0 * a("plays_shared"),
     )
 }

@@ -8,7 +8,7 @@ use crate::abap::bap::{self, JointSpace};
 use crate::abap::history::{History, Play, Scratch};
 use crate::abap::key::{BeliefKey, HashMap64, HashedKey, KeyMap};
 use crate::backend::{Backend, UpdateForm};
-use crate::config::{Config, EvalHistory, Form, SameKey, Team};
+use crate::config::{Config, EvalHistory, Form, SameKey, Search, Team};
 use crate::model::team::MAX_ROBOTS;
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
@@ -172,7 +172,7 @@ impl Envs {
     /// With `fill`, each environment's answer is copied to its plays (`plays`); without it
     /// the choice writes them (`choose_in_turn`).
     fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool], fill: bool) {
-        let m = cfg.abap.m;
+        let (m, search) = (cfg.abap.m, cfg.abap.search);
         self.keys
             .par_iter()
             .with_min_len(256)
@@ -255,7 +255,11 @@ impl Envs {
                 || Lent::from(&self.scratch),
                 |w, (out, &(_, q))| {
                     out.clear();
-                    let near = history.nearest_in(&keys[queries[q as usize]], m, w);
+                    let q = &keys[queries[q as usize]];
+                    let near = match search {
+                        Search::Exact => history.nearest_in(q, m, w),
+                        Search::Approximate => history.nearest_approx_in(q, m, w),
+                    };
                     out.extend(near.into_iter().map(|n| {
                         let p = history.play(n.slot);
                         (p.action, p.time)

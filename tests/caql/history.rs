@@ -330,3 +330,106 @@ fn the_search_counts_its_work() {
     assert_eq!((w.counts.queries, w.counts.lists), (2, 2), "{:?}", w.counts);
     assert_eq!(w.counts.postings, 40, "state 8 has no list: {:?}", w.counts);
 }
+
+/// The approximate search's answer against the exact one on the same history and query.
+fn approximate_answer_is_sound(h: &History, q: &BeliefKey, m: usize, metric: Metric) {
+    let mut w = Scratch::default();
+    let exact = h.nearest(q, m);
+    let approx = h.nearest_approx_in(q, m, &mut w);
+    assert_eq!(
+        approx.len(),
+        exact.len(),
+        "as many plays as the exact answer"
+    );
+    let mut slots: Vec<u32> = approx.iter().map(|n| n.slot).collect();
+    slots.sort_unstable();
+    slots.dedup();
+    assert_eq!(slots.len(), approx.len(), "no play twice");
+    assert!(approx.windows(2).all(|p| p[0] <= p[1]), "nearest first");
+    for (a, e) in approx.iter().zip(&exact) {
+        let key = &h.play(a.slot).key;
+        let d = metric.distance(q, key);
+        assert!((a.dist - d).abs() < 1e-9, "its distance {} is {d}", a.dist);
+        // The exact answer is the nearest possible at every rank.
+        assert!(
+            a.dist >= e.dist - 1e-9,
+            "approximate {} nearer than exact {}",
+            a.dist,
+            e.dist
+        );
+    }
+    let fell_back = approx == exact;
+    let shares = |k: &BeliefKey| k.entries().any(|(x, _)| q.get(x) > 0.0);
+    assert!(
+        fell_back || approx.iter().all(|a| shares(&h.play(a.slot).key)),
+        "an answer drawn from the plays that hold the query's states"
+    );
+}
+
+#[test]
+fn the_approximate_search_answers_from_the_newest_plays_near_the_mode() {
+    for metric in [Metric::L2, Metric::L1] {
+        let mut rng = Stream::new(23, 0);
+        let mut h = History::new(3000, metric);
+        let mut kept: Vec<BeliefKey> = Vec::new();
+        for t in 0..6000u64 {
+            let (c, len) = (rng.below(200) as u32, 1 + rng.below(16));
+            let key = peaked_key(&mut rng, c, len);
+            kept.push(key);
+            h.push(Play {
+                key,
+                action: rng.below(16) as u32,
+                time: t / 7,
+            });
+            if t % 61 == 0 {
+                let (c, far) = (rng.below(200) as u32, 5000 + rng.below(50) as u32);
+                for q in [
+                    kept[rng.below(kept.len())],
+                    peaked_key(&mut rng, c, 16),
+                    peaked_key(&mut rng, far, 8),
+                ] {
+                    approximate_answer_is_sound(&h, &q, 12, metric);
+                }
+            }
+        }
+        // The newest play's own key is its own nearest play, at distance 0.
+        let newest = *kept.last().unwrap();
+        let a = h.nearest_approx_in(&newest, 12, &mut Scratch::default());
+        assert_eq!(a[0].dist, 0.0);
+        assert_eq!(h.play(a[0].slot).key, newest);
+        // A query whose states no play holds gets the exact answer.
+        let far = peaked_key(&mut rng, 9000, 4);
+        assert_eq!(
+            h.nearest_approx_in(&far, 12, &mut Scratch::default()),
+            h.nearest(&far, 12)
+        );
+    }
+}
+
+#[test]
+fn the_approximate_search_is_exact_where_it_reads_every_play() {
+    // Fewer plays than it reads, every one holding the query's mode in the query's bucket:
+    // it measures them all, so it keeps the exact answer's plays, in its order.
+    let mut rng = Stream::new(29, 0);
+    let mut h = History::new(100, Metric::L2);
+    for t in 0..40u64 {
+        let len = 1 + rng.below(8);
+        let mut key = peaked_key(&mut rng, 7, len);
+        key.p[0] = 0.80 + 0.01 * rng.uniform() as f32;
+        h.push(Play {
+            key,
+            action: rng.below(16) as u32,
+            time: t,
+        });
+    }
+    for _ in 0..20 {
+        let mut q = peaked_key(&mut rng, 7, 6);
+        q.p[0] = 0.805;
+        let slots =
+            |a: Vec<caql::abap::history::Near>| a.iter().map(|n| n.slot).collect::<Vec<_>>();
+        assert_eq!(
+            slots(h.nearest_approx_in(&q, 12, &mut Scratch::default())),
+            slots(h.nearest(&q, 12))
+        );
+    }
+}

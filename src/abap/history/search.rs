@@ -86,9 +86,9 @@ pub struct Scratch {
     /// Per slot: where the play stands in `list` and `met` (`UNMET` if not met). One table
     /// read per posting, and the passes over the plays met then read `met` in order instead
     /// of gathering from tables as large as the history.
-    at: Vec<u32>,
+    pub(super) at: Vec<u32>,
     /// The plays met, in the order they were met.
-    list: Vec<u32>,
+    pub(super) list: Vec<u32>,
     cand: Vec<(f64, u32)>,
     /// The m plays met of smallest partial bound (`upper_bound`).
     top: Vec<(f64, u32)>,
@@ -96,13 +96,13 @@ pub struct Scratch {
     /// Beside `list`: each play met's sums over the states walked, and its norm.
     met: Vec<Met>,
     /// The query as a dense vector over joint states (zero elsewhere).
-    dense: Vec<f32>,
+    pub(super) dense: Vec<f32>,
     /// Plays to measure in full, gathered first so that their keys are fetched together.
     measure: Vec<u32>,
 }
 
 /// `Scratch::at` of a play not met.
-const UNMET: u32 = u32::MAX;
+pub(super) const UNMET: u32 = u32::MAX;
 
 /// What the walk has summed for one play met.
 #[derive(Debug, Default, Clone, Copy)]
@@ -529,7 +529,7 @@ impl History {
     /// Asks the cache for a play's key ahead of its reading: the keys a query measures lie
     /// scattered over the history, and fetched one after another each is a wait on memory.
     #[inline]
-    fn prefetch_key(&self, slot: u32) {
+    pub(super) fn prefetch_key(&self, slot: u32) {
         let at = (&self.plays[slot as usize].key as *const BeliefKey).cast::<u8>();
         for line in 0..3 {
             prefetch(at.wrapping_add(64 * line));
@@ -539,7 +539,7 @@ impl History {
     /// What the states a play shares with the query (spread in `dense`) take off `|q| + |p|`,
     /// halved: `d = |q| + |p| - 2 overlap`, up to rounding.
     #[inline]
-    fn overlap(&self, dense: &[f32], s: usize) -> f64 {
+    pub(super) fn overlap(&self, dense: &[f32], s: usize) -> f64 {
         let k = &self.plays[s].key;
         let mut o = 0.0;
         for i in 0..k.len as usize {
@@ -645,7 +645,7 @@ impl History {
     }
 
     /// Keeps a play at `dist` if it is among the m nearest so far.
-    fn offer(&self, dist: f64, slot: u32, m: usize, best: &mut Vec<Near>) {
+    pub(super) fn offer(&self, dist: f64, slot: u32, m: usize, best: &mut Vec<Near>) {
         let s = slot as usize;
         let near = Near {
             dist,

@@ -1,0 +1,98 @@
+//! The approximate nearest-play search (`abap.search = "approximate"`): the m nearest among
+//! the newest plays that give the query's most probable state about the query's probability.
+//!
+//! The exact search spends most of its time on the plays that share the query's most probable
+//! state, thousands late in a run, to prove which m are nearest. This one reads only the newest
+//! `PER_ANSWER * m` postings of that state's bucket (then its neighbours, then the query's next
+//! states, until it has them), measures each in full and keeps the m nearest: every robot of
+//! a team asks with one key and reads one history, so the team still agrees on the answer, and
+//! it is what ABAP adapts to. A query that finds fewer than m such plays is searched exactly.
+
+use super::search::{Near, Scratch, UNMET};
+use super::{BUCKETS, History, bucket};
+use crate::abap::key::{BeliefKey, KEY_LEN};
+
+/// Plays measured per play of the answer.
+pub const PER_ANSWER: usize = 4;
+
+impl History {
+    /// About the `m` plays nearest `q`, nearest first (ties: most recent first); the exact
+    /// answer where the newest plays near the query's mode are fewer than m.
+    pub fn nearest_approx_in(&self, q: &BeliefKey, m: usize, w: &mut Scratch) -> Vec<Near> {
+        let n = self.plays.len();
+        if m == 0 || n == 0 || q.len == 0 {
+            return self.nearest_in(q, m, w);
+        }
+        if w.at.len() < n {
+            w.at.resize(n, UNMET);
+        }
+        w.list.clear();
+        let want = PER_ANSWER * m;
+        let len = q.len as usize;
+        let mut order = [0usize; KEY_LEN];
+        for (i, o) in order[..len].iter_mut().enumerate() {
+            *o = i;
+        }
+        order[..len].sort_unstable_by(|&a, &b| q.p[b].total_cmp(&q.p[a]).then(a.cmp(&b)));
+        'states: for &i in &order[..len] {
+            let Some(lists) = self.postings(q.idx[i]) else {
+                continue;
+            };
+            // The query's own bucket, then outward: nearest in the probability first.
+            let home = bucket(q.p[i]) as isize;
+            for step in 0..2 * BUCKETS as isize {
+                let b = home
+                    + if step % 2 == 0 {
+                        step / 2
+                    } else {
+                        -(step + 1) / 2
+                    };
+                if !(0..BUCKETS as isize).contains(&b) {
+                    continue;
+                }
+                for &(slot, _) in lists.0[b as usize].live().iter().rev() {
+                    let s = slot as usize;
+                    if w.at[s] == UNMET {
+                        w.at[s] = 0;
+                        w.list.push(slot);
+                        if w.list.len() == want {
+                            break 'states;
+                        }
+                    }
+                }
+            }
+        }
+        for &slot in &w.list {
+            w.at[slot as usize] = UNMET;
+        }
+        if w.list.len() < m {
+            return self.nearest_in(q, m, w);
+        }
+        w.counts.queries += 1;
+        w.counts.distances += w.list.len() as u64;
+        // The query spread over the joint states, so that a play's overlap with it is one
+        // read per entry instead of a merge of two keys.
+        let need = q
+            .entries()
+            .map(|(x, _)| x as usize + 1)
+            .fold(self.places.len(), usize::max);
+        if w.dense.len() < need {
+            w.dense.resize(need, 0.0);
+        }
+        for (x, p) in q.entries() {
+            w.dense[x as usize] = p;
+        }
+        let qn = self.norm(q);
+        w.list.iter().for_each(|&s| self.prefetch_key(s));
+        let mut best: Vec<Near> = Vec::with_capacity(m + 1);
+        for &slot in &w.list {
+            let s = slot as usize;
+            let d = (qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)).max(0.0);
+            self.offer(d, slot, m, &mut best);
+        }
+        for (x, _) in q.entries() {
+            w.dense[x as usize] = 0.0;
+        }
+        best
+    }
+}
