@@ -25,8 +25,18 @@ fn on_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
 
 #[test]
 fn same_seed_same_result_whatever_the_threads() {
+    for search in [
+        caql::config::Search::Exact,
+        caql::config::Search::Approximate,
+    ] {
+        same_seed_same_result_whatever_the_threads_with(search);
+    }
+}
+
+fn same_seed_same_result_whatever_the_threads_with(search: caql::config::Search) {
     let g = game(2, CAMERA);
-    let c = cfg(Method::Caql);
+    let mut c = cfg(Method::Caql);
+    c.abap.search = search;
     let one = on_threads(1, || {
         train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap()
     });
@@ -345,9 +355,10 @@ fn a_huge_step_size_no_longer_diverges() {
 #[test]
 fn learning_at_large_e_keeps_up_with_small_e() {
     let g = game_on(scenario::load_map("isr-follow").unwrap(), 2, CAMERA);
-    let run = |envs: usize| {
+    let run = |envs: usize, search: caql::config::Search| {
         let mut c = Config::default();
         c.game.scenario = "isr-follow".into();
+        c.abap.search = search;
         c.learn.envs = envs;
         c.learn.transitions = 200_000;
         c.learn.log_every = 50_000;
@@ -366,7 +377,8 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         .unwrap();
         (s.mean_return, s.success)
     };
-    let (small, large) = (run(8), run(2048));
+    use caql::config::Search::{Approximate, Exact};
+    let (small, large) = (run(8, Exact), run(2048, Exact));
     assert!(
         large.0 >= small.0 - 1.0 && large.1 >= small.1 - 0.03,
         "E = 2048 gave return {:.3}, success {:.3}; E = 8 gave {:.3}, {:.3}",
@@ -374,6 +386,16 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         large.1,
         small.0,
         small.1
+    );
+    // The approximate search learns as the exact one does at the same E.
+    let approx = run(2048, Approximate);
+    assert!(
+        approx.0 >= large.0 - 1.0 && approx.1 >= large.1 - 0.03,
+        "E = 2048, approximate search: return {:.3}, success {:.3}; exact {:.3}, {:.3}",
+        approx.0,
+        approx.1,
+        large.0,
+        large.1
     );
 }
 
