@@ -378,24 +378,24 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         (s.mean_return, s.success)
     };
     use caql::config::Search::{Approximate, Exact};
+    // Not clearly behind: within 1.0 in return and 3 points in success.
+    let keeps_up = |what: &str, got: (f64, f64), reference: (f64, f64)| {
+        assert!(
+            got.0 >= reference.0 - 1.0 && got.1 >= reference.1 - 0.03,
+            "{what} gave return {:.3}, success {:.3}; the reference {:.3}, {:.3}",
+            got.0,
+            got.1,
+            reference.0,
+            reference.1
+        );
+    };
     let (small, large) = (run(8, Exact), run(2048, Exact));
-    assert!(
-        large.0 >= small.0 - 1.0 && large.1 >= small.1 - 0.03,
-        "E = 2048 gave return {:.3}, success {:.3}; E = 8 gave {:.3}, {:.3}",
-        large.0,
-        large.1,
-        small.0,
-        small.1
-    );
+    keeps_up("E = 2048 (against E = 8)", large, small);
     // The approximate search learns as the exact one does at the same E.
-    let approx = run(2048, Approximate);
-    assert!(
-        approx.0 >= large.0 - 1.0 && approx.1 >= large.1 - 0.03,
-        "E = 2048, approximate search: return {:.3}, success {:.3}; exact {:.3}, {:.3}",
-        approx.0,
-        approx.1,
-        large.0,
-        large.1
+    keeps_up(
+        "E = 2048, approximate search",
+        run(2048, Approximate),
+        large,
     );
 }
 

@@ -8,9 +8,9 @@
 //! a team asks with one key and reads one history, so the team still agrees on the answer, and
 //! it is what ABAP adapts to. A query that finds fewer than m such plays is searched exactly.
 
-use super::search::{Near, Scratch, UNMET};
+use super::search::{Near, Scratch, UNMET, by_probability};
 use super::{BUCKETS, History, bucket};
-use crate::abap::key::{BeliefKey, KEY_LEN};
+use crate::abap::key::BeliefKey;
 
 /// Plays measured per play of the answer.
 pub const PER_ANSWER: usize = 4;
@@ -28,13 +28,8 @@ impl History {
         }
         w.list.clear();
         let want = PER_ANSWER * m;
-        let len = q.len as usize;
-        let mut order = [0usize; KEY_LEN];
-        for (i, o) in order[..len].iter_mut().enumerate() {
-            *o = i;
-        }
-        order[..len].sort_unstable_by(|&a, &b| q.p[b].total_cmp(&q.p[a]).then(a.cmp(&b)));
-        'states: for &i in &order[..len] {
+        let order = by_probability(q);
+        'states: for &i in &order[..q.len as usize] {
             let Some(lists) = self.postings(q.idx[i]) else {
                 continue;
             };
@@ -70,18 +65,7 @@ impl History {
         }
         w.counts.queries += 1;
         w.counts.distances += w.list.len() as u64;
-        // The query spread over the joint states, so that a play's overlap with it is one
-        // read per entry instead of a merge of two keys.
-        let need = q
-            .entries()
-            .map(|(x, _)| x as usize + 1)
-            .fold(self.places.len(), usize::max);
-        if w.dense.len() < need {
-            w.dense.resize(need, 0.0);
-        }
-        for (x, p) in q.entries() {
-            w.dense[x as usize] = p;
-        }
+        self.spread(q, w);
         let qn = self.norm(q);
         w.list.iter().for_each(|&s| self.prefetch_key(s));
         let mut best: Vec<Near> = Vec::with_capacity(m + 1);
@@ -90,9 +74,7 @@ impl History {
             let d = (qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)).max(0.0);
             self.offer(d, slot, m, &mut best);
         }
-        for (x, _) in q.entries() {
-            w.dense[x as usize] = 0.0;
-        }
+        Self::unspread(q, w);
         best
     }
 }

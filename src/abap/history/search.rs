@@ -101,6 +101,17 @@ pub struct Scratch {
     measure: Vec<u32>,
 }
 
+/// The places of `q`'s entries from the most probable down (ties: the lower place first).
+pub(super) fn by_probability(q: &BeliefKey) -> [usize; KEY_LEN] {
+    let len = q.len as usize;
+    let mut order = [0usize; KEY_LEN];
+    for (i, o) in order[..len].iter_mut().enumerate() {
+        *o = i;
+    }
+    order[..len].sort_unstable_by(|&a, &b| q.p[b].total_cmp(&q.p[a]).then(a.cmp(&b)));
+    order
+}
+
 /// `Scratch::at` of a play not met.
 pub(super) const UNMET: u32 = u32::MAX;
 
@@ -230,22 +241,9 @@ impl History {
         w.met.clear();
         w.counts.queries += 1;
         let len = q.len as usize;
-        let mut order = [0usize; KEY_LEN];
-        for (i, o) in order[..len].iter_mut().enumerate() {
-            *o = i;
-        }
-        order[..len].sort_unstable_by(|&a, &b| q.p[b].total_cmp(&q.p[a]).then(a.cmp(&b)));
+        let order = by_probability(q);
         let qn = self.norm(q);
-        let need = q
-            .entries()
-            .map(|(x, _)| x as usize + 1)
-            .fold(self.places.len(), usize::max);
-        if w.dense.len() < need {
-            w.dense.resize(need, 0.0);
-        }
-        for (x, p) in q.entries() {
-            w.dense[x as usize] = p;
-        }
+        self.spread(q, w);
         // `lacking`: the terms of the states walked, which every play not yet met lacks.
         // `rest`: the terms of the states not walked, summed from the smallest up (`after`),
         // never as |q| minus the walked ones: a tail of 1e-9 entries vanishes from |q| in
@@ -415,9 +413,7 @@ impl History {
                 }
             }
         }
-        for (x, _) in q.entries() {
-            w.dense[x as usize] = 0.0;
-        }
+        Self::unspread(q, w);
         // Plays that share no state with q are at exactly |q| + |p|: taken in increasing |p|,
         // at least m of them while fewer than m plays were met.
         if walked_all {
@@ -476,6 +472,27 @@ impl History {
             self.offer(dist, slot, m, &mut best);
         }
         best
+    }
+
+    /// Spreads `q` over the joint states in `w.dense`, so that a play's overlap with it is one
+    /// read per entry instead of a merge of two keys (`overlap`); `unspread` clears it.
+    pub(super) fn spread(&self, q: &BeliefKey, w: &mut Scratch) {
+        let need = q
+            .entries()
+            .map(|(x, _)| x as usize + 1)
+            .fold(self.places.len(), usize::max);
+        if w.dense.len() < need {
+            w.dense.resize(need, 0.0);
+        }
+        for (x, p) in q.entries() {
+            w.dense[x as usize] = p;
+        }
+    }
+
+    pub(super) fn unspread(q: &BeliefKey, w: &mut Scratch) {
+        for (x, _) in q.entries() {
+            w.dense[x as usize] = 0.0;
+        }
     }
 
     /// Adds one bucket's postings (state probability `qx` in the query) to the plays met.
