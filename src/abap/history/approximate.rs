@@ -8,8 +8,8 @@
 //! a team asks with one key and reads one history, so the team still agrees on the answer, and
 //! it is what ABAP adapts to. A query that finds fewer than m such plays is searched exactly.
 
-use super::search::{Near, Scratch, UNMET, by_probability};
-use super::{BUCKETS, History, bucket};
+use super::search::{Near, Scratch, UNMET, by_probability, outward};
+use super::{History, bucket};
 use crate::abap::key::BeliefKey;
 
 /// Plays measured per play of the answer.
@@ -33,19 +33,8 @@ impl History {
             let Some(lists) = self.postings(q.idx[i]) else {
                 continue;
             };
-            // The query's own bucket, then outward: nearest in the probability first.
-            let home = bucket(q.p[i]) as isize;
-            for step in 0..2 * BUCKETS as isize {
-                let b = home
-                    + if step % 2 == 0 {
-                        step / 2
-                    } else {
-                        -(step + 1) / 2
-                    };
-                if !(0..BUCKETS as isize).contains(&b) {
-                    continue;
-                }
-                for &(slot, _) in lists.0[b as usize].live().iter().rev() {
+            for b in outward(bucket(q.p[i])) {
+                for &(slot, _) in lists.0[b].live().iter().rev() {
                     let s = slot as usize;
                     if w.at[s] == UNMET {
                         w.at[s] = 0;

@@ -112,6 +112,21 @@ pub(super) fn by_probability(q: &BeliefKey) -> [usize; KEY_LEN] {
     order
 }
 
+/// The buckets from `home` outward, alternating above and below: nearest in probability first.
+pub(super) fn outward(home: usize) -> impl Iterator<Item = usize> {
+    let home = home as isize;
+    (0..2 * BUCKETS as isize)
+        .map(move |step| {
+            home + if step % 2 == 0 {
+                step / 2
+            } else {
+                -(step + 1) / 2
+            }
+        })
+        .filter(|b| (0..BUCKETS as isize).contains(b))
+        .map(|b| b as usize)
+}
+
 /// `Scratch::at` of a play not met.
 pub(super) const UNMET: u32 = u32::MAX;
 
@@ -609,18 +624,8 @@ impl History {
         };
         let want = SEED_PLAYS * m;
         w.values.clear();
-        let home = bucket(qx) as isize;
-        for step in 0..2 * BUCKETS as isize {
-            let b = home
-                + if step % 2 == 0 {
-                    step / 2
-                } else {
-                    -(step + 1) / 2
-                };
-            if b < 0 || b >= BUCKETS as isize {
-                continue;
-            }
-            let list = lists.0[b as usize].live();
+        for b in outward(bucket(qx)) {
+            let list = lists.0[b].live();
             let take = list.len().min(want - w.values.len());
             w.values.extend(list[..take].iter().map(|&(slot, px)| {
                 qn + self.norms[slot as usize] - 2.0 * self.metric.shared(qx, px)
