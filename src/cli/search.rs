@@ -5,7 +5,7 @@
 
 use super::eval::load_run;
 use anyhow::Result;
-use caql::abap::history::{History, Scratch, SearchCounts};
+use caql::abap::history::{History, Near, Scratch, SearchCounts};
 use caql::abap::key::{BeliefKey, KeyBits};
 use caql::error::Error;
 use rayon::prelude::*;
@@ -125,21 +125,21 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
 }
 
 /// Over `queries`, against the exact search: the share of approximate answers that hold the
-/// exact one's plays in its order, the share that hold the same joint actions as many times each (all that BAP
-/// reads), and the mean share of the exact answer's plays it holds.
+/// exact one's plays in its order; the share that hold the same joint actions as many times
+/// each (all that BAP reads); the mean share of the exact answer's plays they hold.
 fn agreement(history: &History, queries: &[BeliefKey], m: usize) -> (f64, f64, f64) {
+    let slots = |a: &[Near]| a.iter().map(|n| n.slot).collect::<Vec<_>>();
+    let joint = |a: &[Near]| {
+        let mut v: Vec<u32> = a.iter().map(|n| history.play(n.slot).action).collect();
+        v.sort_unstable();
+        v
+    };
     let (mut equal, mut actions, mut shared) = (0usize, 0usize, 0.0f64);
     let mut w = Scratch::default();
     for q in queries {
         let exact = history.nearest_in(q, m, &mut w);
         let approx = history.nearest_approx_in(q, m, &mut w);
-        let slots = |a: &[caql::abap::history::Near]| a.iter().map(|n| n.slot).collect::<Vec<_>>();
         equal += (slots(&exact) == slots(&approx)) as usize;
-        let joint = |a: &[caql::abap::history::Near]| {
-            let mut v: Vec<u32> = a.iter().map(|n| history.play(n.slot).action).collect();
-            v.sort_unstable();
-            v
-        };
         actions += (joint(&exact) == joint(&approx)) as usize;
         let kept = exact
             .iter()

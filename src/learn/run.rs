@@ -255,10 +255,10 @@ impl Envs {
                 || Lent::from(&self.scratch),
                 |w, (out, &(_, q))| {
                     out.clear();
-                    let q = &keys[queries[q as usize]];
+                    let key = &keys[queries[q as usize]];
                     let near = match search {
-                        Search::Exact => history.nearest_in(q, m, w),
-                        Search::Approximate => history.nearest_approx_in(q, m, w),
+                        Search::Exact => history.nearest_in(key, m, w),
+                        Search::Approximate => history.nearest_approx_in(key, m, w),
                     };
                     out.extend(near.into_iter().map(|n| {
                         let p = history.play(n.slot);

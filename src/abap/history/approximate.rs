@@ -13,7 +13,7 @@ use super::{History, bucket};
 use crate::abap::key::BeliefKey;
 
 /// Plays measured per play of the answer.
-pub const PER_ANSWER: usize = 4;
+const PER_ANSWER: usize = 4;
 
 impl History {
     /// About the `m` plays nearest `q`, nearest first (ties: most recent first); the exact
