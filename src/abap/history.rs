@@ -3,12 +3,12 @@
 //! inverted list per joint state, split by the probability the key gives the state, and the
 //! plays ordered by norm.
 
-use std::collections::BTreeSet;
 use std::sync::OnceLock;
 
 use super::key::{BeliefKey, KeyBits, Metric};
 
 mod approximate;
+mod by_norm;
 mod search;
 pub use search::{Near, Scratch, SearchCounts};
 
@@ -105,11 +105,9 @@ pub struct History {
     places: Vec<u32>,
     lists: Vec<Postings>,
     /// Plays by norm, and among equal norms in `Near`'s order (latest time, then latest seq).
-    by_norm: BTreeSet<NormKey>,
+    by_norm: by_norm::ByNorm,
     /// Each play's key hash.
     hashes: Vec<u64>,
-    /// Whether two different keys of one norm and hash have ever been held.
-    mixed: bool,
     /// `|p|` of the plays in norm order, at most m of each key (as `Apart` takes them), for m
     /// the first query's: how many light plays a query would measure, found by bisection.
     /// Made by the first query after the plays change.
@@ -129,9 +127,8 @@ impl History {
             norms: Vec::new(),
             places: Vec::new(),
             lists: Vec::new(),
-            by_norm: BTreeSet::new(),
+            by_norm: Default::default(),
             hashes: Vec::new(),
-            mixed: false,
             light: OnceLock::new(),
         }
     }
@@ -198,14 +195,7 @@ impl History {
         self.norms[s] = self.norm(&key);
         let bits = KeyBits::of(&key);
         self.hashes[s] = bits.hash64();
-        let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
-        if let Some(e) = self.by_norm.range((n, h, 0, 0, 0)..).next()
-            && (e.0, e.1) == (n, h)
-            && KeyBits::of(&self.plays[e.4 as usize].key) != bits
-        {
-            self.mixed = true;
-        }
-        self.by_norm.insert(self.norm_key(slot));
+        self.by_norm.note_push(slot);
         for (x, p) in key.entries() {
             let list = &mut self.postings_mut(x).0[bucket(p)];
             list.items.push((slot, p));
@@ -215,7 +205,6 @@ impl History {
     fn unindex(&mut self, slot: u32) {
         let s = slot as usize;
         let key = self.plays[s].key;
-        self.by_norm.remove(&self.norm_key(slot));
         for (x, p) in key.entries() {
             let at = self.places[x as usize] as usize;
             self.lists[at].0[bucket(p)].pop_front(slot);
@@ -239,6 +228,9 @@ impl History {
             self.seqs[self.next] = self.pushed;
             self.index(slot);
             self.next = (self.next + 1) % self.capacity;
+        }
+        if self.by_norm.backlog(self.capacity) {
+            self.settle();
         }
     }
 }

@@ -86,15 +86,20 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
         });
         let agreement = agreement(history, &queries, m);
         // The newest plays entering the history as training pushes them (one at a time, the
-        // oldest evicted once full): serial in training, beside the filter. Pushed once before
+        // oldest evicted once full, the norm order merged at the end): serial in training,
+        // beside the filter. Pushed once before
         // the clock starts, so that the lists have grown as they have in training.
         let mut h = before.clone();
         let newest = &plays[cut..];
-        newest.iter().for_each(|p| h.push(*p));
+        let push_step = |h: &mut History| {
+            newest.iter().for_each(|p| h.push(*p));
+            h.settle();
+        };
+        push_step(&mut h);
         let start = Instant::now();
         let mut pushed = 0usize;
         while pushed == 0 || start.elapsed().as_secs_f64() < seconds {
-            newest.iter().for_each(|p| h.push(*p));
+            push_step(&mut h);
             pushed += newest.len();
         }
         let spent = start.elapsed().as_secs_f64();

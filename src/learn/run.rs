@@ -464,6 +464,7 @@ impl Envs {
                             time: t,
                         });
                     }
+                    history.settle();
                 }
                 clock.elapsed().as_secs_f64()
             },

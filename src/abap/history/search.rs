@@ -165,12 +165,12 @@ const LIGHT_AFTER: usize = 64;
 /// of offering each. Two different keys of one norm and hash would share a run, so once the
 /// history has held such a pair (`History::mixed`), it takes every play instead.
 struct Apart<'a> {
-    history: &'a History,
     at: &'a [u32],
     m: usize,
-    /// The plays left, up to `end`; started again past a run after a jump.
-    range: std::collections::btree_set::Range<'a, NormKey>,
-    end: NormKey,
+    /// The plays left, up to the limit; cut again past a run after a jump.
+    left: &'a [NormKey],
+    /// Whether two different keys of one norm and hash have been held.
+    mixed: bool,
     key: Option<(u64, u64)>,
     taken: usize,
 }
@@ -178,19 +178,14 @@ struct Apart<'a> {
 impl<'a> Apart<'a> {
     /// The plays of `|p|` at most `limit`.
     fn new(history: &'a History, at: &'a [u32], m: usize, limit: f64) -> Apart<'a> {
-        let end = (
-            limit.max(0.0).to_bits(),
-            u64::MAX,
-            u64::MAX,
-            u64::MAX,
-            u32::MAX,
-        );
+        let sorted = history.by_norm();
+        let end = limit.max(0.0).to_bits();
+        let left = &sorted.keys[..sorted.keys.partition_point(|e| e.0 <= end)];
         Apart {
-            history,
             at,
             m,
-            range: history.by_norm.range(..=end),
-            end,
+            left,
+            mixed: sorted.mixed,
             key: None,
             taken: 0,
         }
@@ -200,21 +195,14 @@ impl<'a> Apart<'a> {
 impl Iterator for Apart<'_> {
     type Item = u32;
     fn next(&mut self) -> Option<u32> {
-        use std::ops::Bound::{Excluded, Included};
         loop {
-            let e = self.range.next()?;
+            let (e, rest) = self.left.split_first()?;
             let key = Some((e.0, e.1));
-            if key == self.key && self.taken == self.m && !self.history.mixed {
-                let past = (e.0, e.1, u64::MAX, u64::MAX, u32::MAX);
-                if past >= self.end {
-                    return None;
-                }
-                self.range = self
-                    .history
-                    .by_norm
-                    .range((Excluded(past), Included(self.end)));
+            if key == self.key && self.taken == self.m && !self.mixed {
+                self.left = &rest[rest.partition_point(|r| (r.0, r.1) == (e.0, e.1))..];
                 continue;
             }
+            self.left = rest;
             if self.at[e.4 as usize] != UNMET {
                 continue;
             }
@@ -275,7 +263,7 @@ impl History {
         };
         // Any m plays are at most `|q| + |p|` away: the m lightest bound the answer too, and
         // for a query far from every play met (the lightest are broad beliefs) that is tight.
-        if let Some(e) = self.by_norm.iter().nth(m - 1) {
+        if let Some(e) = self.by_norm().keys.get(m - 1) {
             upper = upper.min(qn + f64::from_bits(e.0));
         }
         // Each state's lists, and the postings of the states from j on (`left`), looked up
@@ -412,6 +400,7 @@ impl History {
         if let Some(limit) = light {
             // Plays of one key come in a run (`Apart`): measured once.
             let mut run = (u64::MAX, u64::MAX, 0.0);
+            let mixed = self.by_norm().mixed;
             w.measure.clear();
             w.measure.extend(Apart::new(self, &w.at, m, limit));
             w.counts.light += w.measure.len() as u64;
@@ -419,7 +408,7 @@ impl History {
             for &slot in &w.measure {
                 let s = slot as usize;
                 let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
-                if (n, h) != (run.0, run.1) || self.mixed {
+                if (n, h) != (run.0, run.1) || mixed {
                     run = (n, h, qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s));
                 }
                 let near = run.2;
