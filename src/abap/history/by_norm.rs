@@ -55,10 +55,14 @@ impl History {
     /// Merges the pushes since the last read into the norm order now, so that the first
     /// search after them does not (training calls it at the end of a step's insertions).
     pub fn settle(&mut self) {
+        if self.by_norm.current.get().is_some() {
+            return;
+        }
         let now = self.merge();
-        self.by_norm.settled = now;
-        self.by_norm.fresh.clear();
-        self.by_norm.current = OnceLock::new();
+        let b = &mut self.by_norm;
+        b.settled = Sorted::default();
+        b.fresh.clear();
+        b.current = OnceLock::from(now);
     }
 
     /// Whether the entry is the play its slot holds now (not one evicted since).
