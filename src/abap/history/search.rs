@@ -90,7 +90,7 @@ pub struct Scratch {
     /// The plays met, in the order they were met.
     pub(super) list: Vec<u32>,
     cand: Vec<(f64, u32)>,
-    /// The m plays met of smallest partial bound (`upper_bound`).
+    /// The m plays met of smallest partial bound (`upper_bound`), by their place in `list`.
     top: Vec<(f64, u32)>,
     values: Vec<f64>,
     /// Beside `list`: each play met's sums over the states walked, and its norm.
@@ -634,24 +634,33 @@ impl History {
     /// than the partial sums while few lists are walked.
     fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
         w.counts.bounds += 1;
-        // The m smallest, kept in order as they come: most plays fail the first comparison,
-        // where selecting from all of them would move every one.
+        // The m smallest by value, then by the order met (so ties fall the same way whatever
+        // the selection does): the plays below the m-th smallest of those kept gather in
+        // `top`, cut back to the m smallest each time it holds 4m. Keeping `top` sorted
+        // instead moved it at every play that entered, a few dozen times a call.
         let top = &mut w.top;
         top.clear();
-        for (&s, met) in w.list.iter().zip(&w.met) {
+        let order = |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let mut below = f64::INFINITY;
+        for (i, met) in w.met.iter().enumerate() {
             let v = qn + met.norm - 2.0 * met.shared;
-            if top.len() == m {
-                if v >= top[m - 1].0 {
-                    continue;
+            if v < below {
+                top.push((v, i as u32));
+                if top.len() == 4 * m {
+                    top.select_nth_unstable_by(m - 1, order);
+                    top.truncate(m);
+                    below = top[m - 1].0;
                 }
-                top.pop();
             }
-            let at = top.partition_point(|t| t.0 <= v);
-            top.insert(at, (v, s));
         }
-        top.iter().for_each(|&(_, s)| self.prefetch_key(s));
-        top.iter()
-            .map(|&(_, s)| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
+        if top.len() > m {
+            top.select_nth_unstable_by(m - 1, order);
+            top.truncate(m);
+        }
+        let slots = top.iter().map(|&(_, i)| w.list[i as usize]);
+        slots.clone().for_each(|s| self.prefetch_key(s));
+        slots
+            .map(|s| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
             .fold(0.0, f64::max)
     }
 
