@@ -57,13 +57,23 @@ impl History {
         self.spread(q, w);
         let qn = self.norm(q);
         w.list.iter().for_each(|&s| self.prefetch_key(s));
-        let mut best: Vec<Near> = Vec::with_capacity(m + 1);
-        for &slot in &w.list {
-            let s = slot as usize;
-            let d = (qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)).max(0.0);
-            self.offer(d, slot, m, &mut best);
-        }
+        // Every play read is measured, so the m nearest are selected at the end rather than
+        // kept in order as they come (`Near`'s order is total: the same m either way).
+        let mut best: Vec<Near> = w
+            .list
+            .iter()
+            .map(|&slot| {
+                let s = slot as usize;
+                let d = (qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s)).max(0.0);
+                self.near(d, slot)
+            })
+            .collect();
         Self::unspread(q, w);
+        if best.len() > m {
+            best.select_nth_unstable(m - 1);
+            best.truncate(m);
+        }
+        best.sort_unstable();
         best
     }
 }

@@ -664,15 +664,20 @@ impl History {
             .fold(0.0, f64::max)
     }
 
-    /// Keeps a play at `dist` if it is among the m nearest so far.
-    pub(super) fn offer(&self, dist: f64, slot: u32, m: usize, best: &mut Vec<Near>) {
+    /// The answer entry of a play at `dist`.
+    pub(super) fn near(&self, dist: f64, slot: u32) -> Near {
         let s = slot as usize;
-        let near = Near {
+        Near {
             dist,
             time: self.plays[s].time,
             seq: self.seqs[s],
             slot,
-        };
+        }
+    }
+
+    /// Keeps a play at `dist` if it is among the m nearest so far.
+    fn offer(&self, dist: f64, slot: u32, m: usize, best: &mut Vec<Near>) {
+        let near = self.near(dist, slot);
         if best.len() == m && near >= best[m - 1] {
             return;
         }
