@@ -230,6 +230,16 @@ impl Metric {
         }
     }
 
+    /// Whether `2 overlap_bound(a, b) < t`, without the square root for L2 (up to rounding,
+    /// far below the search's margin).
+    #[inline]
+    pub(crate) fn overlap_below(self, a: f64, b: f64, t: f64) -> bool {
+        match self {
+            Metric::L2 => t > 0.0 && t * t > 4.0 * (a * b),
+            Metric::L1 => 2.0 * a.min(b) < t,
+        }
+    }
+
     /// Distance between two keys (for L2, the squared distance: the order is the same).
     pub fn distance(self, a: &BeliefKey, b: &BeliefKey) -> f64 {
         let (mut i, mut j, mut s) = (0, 0, 0.0);

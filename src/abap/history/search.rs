@@ -371,16 +371,20 @@ impl History {
                 // A tight lower bound is its value: the final pass measures in full every
                 // play whose value is within the m-th distance found, and reading its key
                 // here as well would read it twice. A loose one would send too many there.
+                // Both tests ask only how `2 overlap_bound` compares with a number, which for
+                // L2 needs no square root; the bound itself only for the plays kept.
                 let others = (norm - held).max(0.0) + 1e-14 * norm;
-                let lower = known - 2.0 * self.metric.overlap_bound(rest, others);
-                if lower > upper + MARGIN {
+                if self
+                    .metric
+                    .overlap_below(rest, others, known - (upper + MARGIN))
+                {
                     continue;
                 }
-                if known - lower > LOOSE * upper {
+                if !self.metric.overlap_below(rest, others, LOOSE * upper) {
                     w.measure.push(slot);
                     continue;
                 }
-                lower
+                known - 2.0 * self.metric.overlap_bound(rest, others)
             } else {
                 known
             };
