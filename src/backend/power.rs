@@ -4,10 +4,10 @@
 //! At E = 4096 late in a run the CPU update makes over a million additions a step, each with
 //! its own step size, and `powf`, one call at a time, took about 60% of the update. This one
 //! is a few multiplies and one division in f32, evaluated over a whole list at once so that
-//! the compiler turns it into vector instructions (AVX2 where the CPU has it, chosen at run
-//! time). It uses only IEEE additions, multiplications and divisions, never fused ones, so it
-//! gives the same bits on every x86-64 CPU and with any vector width; the C library's result
-//! differs between libraries. Within 2e-6 of the exact value (relative) for x up to 10^9.
+//! the compiler turns it into vector instructions (AVX-512 or AVX2 where the CPU has them,
+//! chosen at run time). It uses only IEEE additions, multiplications and divisions, never
+//! fused ones, so it gives the same bits on every x86-64 CPU and with any vector width; the C
+//! library's result differs between libraries. Within 2e-6 of the exact value (relative) for x up to 10^9.
 
 /// `x^(-power)` for `x >= 1` and `power` in (0.5, 1].
 ///
@@ -42,6 +42,12 @@ pub fn neg_pow(x: f32, power: f32) -> f32 {
 /// `alpha0 (1 + n / scale)^(-power)` for each count n of `counts`, in place.
 pub fn visits_alphas(counts: &mut [f32], alpha0: f32, scale: f32, power: f32) {
     #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F, checked just above.
+        unsafe { visits_alphas_avx512(counts, alpha0, scale, power) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2, checked just above.
         unsafe { visits_alphas_avx2(counts, alpha0, scale, power) };
@@ -62,4 +68,38 @@ fn visits_alphas_plain(counts: &mut [f32], alpha0: f32, scale: f32, power: f32) 
 #[target_feature(enable = "avx2")]
 unsafe fn visits_alphas_avx2(counts: &mut [f32], alpha0: f32, scale: f32, power: f32) {
     visits_alphas_plain(counts, alpha0, scale, power);
+}
+
+/// The same loop over 16 lanes where the CPU has AVX-512 (again without FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn visits_alphas_avx512(counts: &mut [f32], alpha0: f32, scale: f32, power: f32) {
+    visits_alphas_plain(counts, alpha0, scale, power);
+}
+
+#[cfg(test)]
+mod tests {
+    /// Every vector form this CPU can run gives the scalar loop's bits.
+    #[test]
+    fn each_vector_form_gives_the_scalar_bits() {
+        let counts: Vec<f32> = (0..1000).map(|i| (i as f32).powf(1.7) * 0.013).collect();
+        let mut scalar = counts.clone();
+        super::visits_alphas_plain(&mut scalar, 0.5, 10.0, 0.6);
+        let bits = |v: &[f32]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                let mut v = counts.clone();
+                // SAFETY: the CPU has AVX2, checked just above.
+                unsafe { super::visits_alphas_avx2(&mut v, 0.5, 10.0, 0.6) };
+                assert_eq!(bits(&v), bits(&scalar), "AVX2");
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                let mut v = counts.clone();
+                // SAFETY: the CPU has AVX-512F, checked just above.
+                unsafe { super::visits_alphas_avx512(&mut v, 0.5, 10.0, 0.6) };
+                assert_eq!(bits(&v), bits(&scalar), "AVX-512");
+            }
+        }
+    }
 }
