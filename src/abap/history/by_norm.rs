@@ -1,9 +1,10 @@
 //! The plays in norm order, for the search's plays that share no state with the query.
 //!
 //! A step pushes thousands of plays and evicts as many before any search reads the order, so
-//! the order is a sorted vector brought up to date once, by the first read after the pushes:
-//! the plays still held are kept in place, the new ones sorted and merged in. A balanced tree
-//! updated per play cost three tree walks a play, the largest part of a step's insertions.
+//! the order is a sorted vector brought up to date once, by `History::settle` at the end of
+//! the step's insertions (or else by the first read after them): the plays still held keep
+//! their places, the new ones are sorted and merged in. A balanced tree updated per play cost
+//! three tree walks a play, the largest part of a step's insertions.
 
 use std::sync::OnceLock;
 

@@ -163,7 +163,7 @@ const LIGHT_AFTER: usize = 64;
 /// at one distance from the query, so beyond the m latest none can enter the answer. Early in
 /// learning hundreds of plays hold the initial belief's key; the walk jumps past them instead
 /// of offering each. Two different keys of one norm and hash would share a run, so once the
-/// history has held such a pair (`History::mixed`), it takes every play instead.
+/// history has held such a pair (`by_norm::Sorted::mixed`), it takes every play instead.
 struct Apart<'a> {
     at: &'a [u32],
     m: usize,
