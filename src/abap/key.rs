@@ -262,7 +262,8 @@ impl Metric {
 }
 
 impl KeyBits {
-    /// A 64-bit hash of the key, to group equal keys in the history's norm order with a small entry.
+    /// A 64-bit hash of the key, to group equal keys in the history's norm order with a small
+    /// entry.
     pub(crate) fn hash64(&self) -> u64 {
         let words = self.idx.iter().chain(self.p.iter());
         words.fold(self.len as u64 ^ 0x5851_F42D_4C95_7F2D, |h, &w| {

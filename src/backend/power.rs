@@ -7,7 +7,8 @@
 //! the compiler turns it into vector instructions (AVX-512 or AVX2 where the CPU has them,
 //! chosen at run time). It uses only IEEE additions, multiplications and divisions, never
 //! fused ones, so it gives the same bits on every x86-64 CPU and with any vector width; the C
-//! library's result differs between libraries. Within 2e-6 of the exact value (relative) for x up to 10^9.
+//! library's result differs between libraries. Within 2e-6 of the exact value (relative) for
+//! x up to 10^9.
 
 /// `x^(-power)` for `x >= 1` and `power` in (0.5, 1].
 ///

@@ -1,7 +1,7 @@
 //! `caql bench --history RUN`: the nearest-play search alone, over a run's saved history, with
 //! the newest plays as the queries, asked of the history as it stood before they entered it
-//! (they are the last step's beliefs, so they ask what training asked). The figure to watch when changing the search: it leaves the filter,
-//! the rules and the machine's other work out.
+//! (they are the last step's beliefs, so they ask what training asked). The figure to watch
+//! when changing the search: it leaves the filter, the rules and the machine's other work out.
 
 use super::eval::load_run;
 use anyhow::Result;
@@ -87,8 +87,8 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
         let agreement = agreement(history, &queries, m);
         // The newest plays entering the history as training pushes them (one at a time, the
         // oldest evicted once full, the norm order merged at the end): serial in training,
-        // beside the filter. Pushed once before
-        // the clock starts, so that the lists have grown as they have in training.
+        // beside the filter. Pushed once before the clock starts, so that the lists have
+        // grown as they have in training.
         let mut h = before.clone();
         let newest = &plays[cut..];
         let push_step = |h: &mut History| {

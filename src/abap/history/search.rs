@@ -698,12 +698,7 @@ impl History {
             .plays
             .iter()
             .enumerate()
-            .map(|(s, p)| Near {
-                dist: self.metric.distance(q, &p.key),
-                time: p.time,
-                seq: self.seqs[s],
-                slot: s as u32,
-            })
+            .map(|(s, p)| self.near(self.metric.distance(q, &p.key), s as u32))
             .collect();
         all.sort();
         all.truncate(m);
