@@ -14,12 +14,12 @@ use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-/// Per entry of theta, one step's `sum(w c)` and `sum(w)` (`Backend::learn`), and the
-/// entries touched, so that clearing costs what the step touched.
+/// Per entry of theta, one step's `sum(w c)` and `sum(w)` (`Backend::learn`), side by side
+/// (an addition reads and writes both: one cache line, not two), and the entries touched, so
+/// that clearing costs what the step touched.
 #[derive(Default)]
 struct Batch {
-    sum: Vec<f32>,
-    weight: Vec<f32>,
+    sums: Vec<summed::Sum>,
     /// Per range of joint states, its task's work space (kept to save allocations per step).
     ranges: Vec<summed::Scratch>,
     /// Per joint action, the environments on the initial belief that update it.
@@ -511,9 +511,8 @@ impl Backend for CpuBackend {
         if counted && self.visits.is_empty() {
             self.visits = vec![0.0; self.theta.len()];
         }
-        if self.batch.sum.len() != self.theta.len() {
-            self.batch.sum = vec![0.0; self.theta.len()];
-            self.batch.weight = vec![0.0; self.theta.len()];
+        if self.batch.sums.len() != self.theta.len() {
+            self.batch.sums = vec![summed::Sum::default(); self.theta.len()];
         }
         // The joint states are cut into ranges, one task each (`summed`). An entry lies in one
         // range, whose task takes the environments in order, so the result does not depend on
@@ -526,16 +525,16 @@ impl Backend for CpuBackend {
             &mut self.batch.initial_by_action,
             na,
         );
+        let reuse = summed::reuses(&self.batch.initial_by_action, form);
         self.batch.plan.make(
             &self.prev,
             coeff,
             &self.init,
-            &self.batch.initial_by_action,
+            (&self.batch.initial_by_action, reuse),
             states,
             RANGES_PER_THREAD * rayon::current_num_threads(),
         );
-        let lead =
-            form == UpdateForm::SemiGradient && summed::reuses(&self.batch.initial_by_action);
+        let lead = form == UpdateForm::SemiGradient && reuse;
         let share = lead && counted && !self.init.support.is_empty();
         if !share {
             self.stop_sharing();
@@ -546,11 +545,7 @@ impl Backend for CpuBackend {
             self.batch.sharing = true;
         }
         let mut parts = Vec::new();
-        let (mut theta, mut sum, mut weight) = (
-            &mut self.theta[..],
-            &mut self.batch.sum[..],
-            &mut self.batch.weight[..],
-        );
+        let (mut theta, mut sums) = (&mut self.theta[..], &mut self.batch.sums[..]);
         let mut visits = &mut self.visits[..];
         let mut shares = &mut self.batch.shares[..];
         self.batch
@@ -561,18 +556,16 @@ impl Backend for CpuBackend {
             let (lo, hi) = (cut[0], cut[1]);
             let n = (hi - lo) * na;
             let (t, t_rest) = std::mem::take(&mut theta).split_at_mut(n);
-            let (s, s_rest) = std::mem::take(&mut sum).split_at_mut(n);
-            let (w, w_rest) = std::mem::take(&mut weight).split_at_mut(n);
+            let (s, s_rest) = std::mem::take(&mut sums).split_at_mut(n);
             let (v, v_rest) = std::mem::take(&mut visits).split_at_mut(if counted { n } else { 0 });
-            (theta, sum, weight, visits) = (t_rest, s_rest, w_rest, v_rest);
+            (theta, sums, visits) = (t_rest, s_rest, v_rest);
             let (h, h_rest) = std::mem::take(&mut shares).split_at_mut(if share { n } else { 0 });
             shares = h_rest;
             let range = summed::Range {
                 lo,
                 hi,
                 theta: t,
-                sum: s,
-                weight: w,
+                sums: s,
                 visits: v,
                 shared: h,
             };
@@ -588,6 +581,7 @@ impl Backend for CpuBackend {
             form,
             na,
             initial_by_action: &self.batch.initial_by_action,
+            reuse,
             spans: &self.batch.plan.spans,
             shared_start: &[],
             leads: &[],

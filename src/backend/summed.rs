@@ -46,6 +46,8 @@ pub(super) struct Step<'a> {
     pub na: usize,
     /// Per joint action, the environments on the initial belief that update it, in order.
     pub initial_by_action: &'a [Vec<u32>],
+    /// Whether the step takes the reuse pass (`reuses`).
+    pub reuse: bool,
     /// Per environment, the first and last joint state it adds to (`Plan`).
     pub spans: &'a [(u32, u32)],
     /// Where the counts are shared (`Range::shared`): per joint action, the count of its
@@ -57,13 +59,20 @@ pub(super) struct Step<'a> {
     pub leads: &'a [Lead],
 }
 
+/// One entry's additions this step: `sum(w c)` and `sum(w)`.
+#[derive(Debug, Default, Clone, Copy)]
+#[repr(C, align(8))]
+pub(super) struct Sum {
+    total: f32,
+    weight: f32,
+}
+
 /// One range's slices of theta, the sums and the counts (empty unless counted).
 pub(super) struct Range<'a> {
     pub lo: usize,
     pub hi: usize,
     pub theta: &'a mut [f32],
-    pub sum: &'a mut [f32],
-    pub weight: &'a mut [f32],
+    pub sums: &'a mut [Sum],
     pub visits: &'a mut [f32],
     /// Per entry, whether its count is its joint action's shared one (`Step::shared_start`)
     /// rather than its own in `visits`: the entries only initial beliefs reach all count
@@ -74,7 +83,7 @@ pub(super) struct Range<'a> {
 /// A range's work space, kept across steps.
 #[derive(Debug, Default)]
 pub(super) struct Scratch {
-    /// Entries with additions in `sum` and `weight`, once per addition to an empty one.
+    /// Entries with additions in `sums`, once per addition to an empty one.
     touched: Vec<u32>,
     /// The environments that add to the range, in order.
     envs: Vec<u32>,
@@ -157,12 +166,19 @@ pub(super) fn leads(s: &Step, starts: Option<&[f32]>, out: &mut Vec<Lead>) {
     }
 }
 
-/// Whether a step with these environments on the initial belief takes the reuse pass: with
-/// fewer than `MEMO_FROM` per joint action, the marking and the reuse cost more than they
-/// save, and every addition is made in one pass over the environments.
-pub(super) fn reuses(initial_by_action: &[Vec<u32>]) -> bool {
+/// Whether a step with these environments on the initial belief takes the reuse pass. Under
+/// the semi-gradient form it visits each (state of the support, joint action updated) once and
+/// adds a step worked out before (`Step::leads`), where one pass would make an addition, step
+/// size and all, per environment and state: it is the cheaper way whenever an environment
+/// holds the initial belief (on CMU* crossing, whose support is 134 000 states and about 26
+/// environments a step hold it, it halves the update). Under soft aggregation each entry runs
+/// a chain of its own, so it pays only from `MEMO_FROM` environments per joint action on.
+pub(super) fn reuses(initial_by_action: &[Vec<u32>], form: UpdateForm) -> bool {
     let initial: usize = initial_by_action.iter().map(Vec::len).sum();
-    initial >= MEMO_FROM * initial_by_action.len()
+    match form {
+        UpdateForm::SemiGradient => initial > 0,
+        UpdateForm::SoftAggregation => initial >= MEMO_FROM * initial_by_action.len(),
+    }
 }
 
 /// The initial beliefs' additions to entries no other belief reached, one chain per starting
@@ -254,12 +270,11 @@ const MEMO_SLOTS: usize = 256;
 const MEMO_FROM: usize = 2;
 
 /// Adds each touched entry's step and clears its sums.
-fn apply(touched: &[u32], theta: &mut [f32], sum: &mut [f32], weight: &mut [f32]) {
+fn apply(touched: &[u32], theta: &mut [f32], sums: &mut [Sum]) {
     for &k in touched {
         let k = k as usize;
-        theta[k] += sum[k] / weight[k].max(1.0);
-        sum[k] = 0.0;
-        weight[k] = 0.0;
+        let Sum { total, weight } = std::mem::take(&mut sums[k]);
+        theta[k] += total / weight.max(1.0);
     }
 }
 
@@ -313,13 +328,15 @@ const PLAN_BLOCK: usize = 64;
 const PLAN_ENVS: usize = 1024;
 
 impl Plan {
-    /// Plans a step over `states` joint states in at most `parts` ranges.
+    /// Plans a step over `states` joint states in at most `parts` ranges; `initial`: the
+    /// environments on the initial belief by joint action, and whether the reuse pass takes
+    /// them (`reuses`).
     pub(super) fn make(
         &mut self,
         prev: &[SparseBelief],
         coeff: &[f32],
         init: &Initial,
-        initial_by_action: &[Vec<u32>],
+        (initial_by_action, reuse): (&[Vec<u32>], bool),
         states: usize,
         parts: usize,
     ) {
@@ -340,7 +357,7 @@ impl Plan {
         // The reuse pass visits each active joint action once per state; without it every
         // environment on the initial belief adds to each state of the support. Every state
         // costs a little (its rows are cleared and walked), so ranges stay finite.
-        let per_state = if reuses(initial_by_action) {
+        let per_state = if reuse {
             initial_by_action.iter().filter(|v| !v.is_empty()).count()
         } else {
             initial_by_action.iter().map(Vec::len).sum()
@@ -424,8 +441,7 @@ fn gather_belief(
 /// The slices one environment's additions write.
 struct Sums<'a> {
     theta: &'a [f32],
-    sum: &'a mut [f32],
-    weight: &'a mut [f32],
+    sums: &'a mut [Sum],
     visits: &'a mut [f32],
 }
 
@@ -436,8 +452,7 @@ struct Sums<'a> {
 fn additions(s: &Step, e: usize, r: Sums, w: &mut Scratch) {
     let Sums {
         theta,
-        sum,
-        weight,
+        sums,
         visits,
     } = r;
     w.alphas.clear();
@@ -465,11 +480,12 @@ fn additions(s: &Step, e: usize, r: Sums, w: &mut Scratch) {
             s.coeff[e]
         };
         let wk = step * p;
-        if weight[k] == 0.0 {
+        let sum = &mut sums[k];
+        if sum.weight == 0.0 {
             w.touched.push(k as u32);
         }
-        sum[k] += wk * c;
-        weight[k] += wk;
+        sum.total += wk * c;
+        sum.weight += wk;
     }
 }
 
@@ -482,8 +498,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         lo,
         hi,
         theta,
-        sum,
-        weight,
+        sums,
         visits,
         shared,
     } = r;
@@ -505,7 +520,7 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             .filter(meets)
             .map(|(e, _)| e as u32),
     );
-    if !reuses(s.initial_by_action) {
+    if !s.reuse {
         debug_assert!(
             shared.is_empty(),
             "counts are shared only with the reuse pass"
@@ -522,13 +537,12 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
             }
             let sums = Sums {
                 theta,
-                sum,
-                weight,
+                sums,
                 visits,
             };
             additions(s, e, sums, w);
         }
-        apply(&w.touched, theta, sum, weight);
+        apply(&w.touched, theta, sums);
         w.touched.clear();
         w.envs = envs;
         return;
@@ -580,14 +594,13 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
         }
         let sums = Sums {
             theta,
-            sum,
-            weight,
+            sums,
             visits,
         };
         additions(s, e, sums, w);
     }
     w.envs = envs;
-    apply(&w.touched, theta, sum, weight);
+    apply(&w.touched, theta, sums);
     w.touched.clear();
     // The rest of the initial support: the same additions, in the same order, from the entry's
     // count alone (and theta's entry, for soft aggregation, which is not reused). Per joint
@@ -613,25 +626,28 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     // the table, and each action's last key is tried before it.
     w.last.clear();
     w.last.resize(na, Memo::default());
-    // A row whose every entry is updated, shares its action's count and is reached by no
-    // other belief takes each action's chain at once: the same additions, side by side.
-    let whole = (!shared.is_empty() && na == ROW && w.actions.len() == ROW).then(|| {
-        let (mut delta, mut zero) = ([0.0f32; ROW], [-0.0f32; ROW]);
-        for (a, lead) in s.leads.iter().enumerate().take(ROW) {
+    // A row whose updated entries all share their action's count and are reached by no other
+    // belief takes each action's chain at once: the same additions, side by side. The joint
+    // actions not updated add -0.0, which leaves every value as it is.
+    let whole = (!shared.is_empty() && na == ROW).then(|| {
+        let (mut delta, mut zero, mut active) = ([-0.0f32; ROW], [-0.0f32; ROW], 0u64);
+        for &a in &w.actions {
+            let (a, lead) = (a as usize, &s.leads[a as usize]);
             delta[a] = lead.delta;
+            active |= 1 << a;
             // `add_step`'s later additions of 0.0 turn a -0.0 into 0.0, once; -0.0 adds nothing.
             if lead.pushes > 1 {
                 zero[a] = 0.0;
             }
         }
-        (delta, zero)
+        (delta, zero, active)
     });
     for &x in support {
         let row = (x as usize - lo) * na;
-        if let Some((delta, zero)) = &whole {
+        if let Some((delta, zero, active)) = &whole {
             // Rows of 16 start at a multiple of 16, so a row's bits lie in one word.
-            let unreached = (w.reached[row / 64] >> (row % 64)) & ((1 << ROW) - 1) == 0;
-            if unreached && shared[row..row + ROW].iter().all(|&b| b) {
+            let unreached = (w.reached[row / 64] >> (row % 64)) & active == 0;
+            if unreached && w.actions.iter().all(|&a| shared[row + a as usize]) {
                 let t: &mut [f32; ROW] = (&mut theta[row..row + ROW]).try_into().unwrap();
                 for a in 0..ROW {
                     t[a] = (t[a] + delta[a]) + zero[a];

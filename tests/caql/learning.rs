@@ -441,8 +441,9 @@ fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
 }
 
 /// The CPU backend's summed update equals one pass over the environments, entry by entry in
-/// environment order, bit for bit: with few environments on the initial belief (one pass) and
-/// with many (the initial beliefs' additions reused per count), for both forms and both step
+/// environment order, bit for bit: with no environment on the initial belief (one pass), with
+/// few (one pass under soft aggregation, the reuse pass under the semi-gradient form) and with
+/// many (the initial beliefs' additions reused per count), for both forms and both step
 /// sizes, over two updates so that counts differ between entries. The tasks' ranges of joint
 /// states are cut by the beliefs, so some beliefs here meet many ranges.
 #[test]
@@ -463,7 +464,7 @@ fn the_cpu_summed_update_is_one_pass_bit_for_bit() {
     ];
     for form in [UpdateForm::SemiGradient, UpdateForm::SoftAggregation] {
         for step in steps {
-            for initial_share in [0.01, 0.5] {
+            for initial_share in [0.0, 0.01, 0.5] {
                 let mut rng = Stream::new(11, 0);
                 let mut cpu = CpuBackend::new(g.clone(), e);
                 let theta0: Vec<f32> = (0..j * na).map(|k| (k % 13) as f32 * 0.25).collect();
