@@ -135,7 +135,7 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
 fn agreement(history: &History, queries: &[BeliefKey], m: usize) -> (f64, f64, f64) {
     let slots = |a: &[Near]| a.iter().map(|n| n.slot).collect::<Vec<_>>();
     let joint = |a: &[Near]| {
-        let mut v: Vec<u32> = a.iter().map(|n| history.play(n.slot).action).collect();
+        let mut v: Vec<u32> = a.iter().map(|n| n.action).collect();
         v.sort_unstable();
         v
     };

@@ -260,10 +260,7 @@ impl Envs {
                         Search::Exact => history.nearest_in(key, m, w),
                         Search::Approximate => history.nearest_approx_in(key, m, w),
                     };
-                    out.extend(near.into_iter().map(|n| {
-                        let p = history.play(n.slot);
-                        (p.action, p.time)
-                    }));
+                    out.extend(near.into_iter().map(|n| (n.action, n.time)));
                 },
             );
         for (found, &(_, q)) in self.found.iter_mut().zip(order.iter()) {

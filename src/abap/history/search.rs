@@ -21,6 +21,9 @@ pub struct Near {
     /// Order of arrival in the history: breaks ties between plays of the same time.
     pub seq: u64,
     pub slot: u32,
+    /// The play's joint action, read with its time (one cache line), so that an answer's
+    /// reader need not go back to the history for it.
+    pub action: u32,
 }
 
 impl Eq for Near {}
@@ -671,11 +674,13 @@ impl History {
     /// The answer entry of a play at `dist`.
     pub(super) fn near(&self, dist: f64, slot: u32) -> Near {
         let s = slot as usize;
+        let play = &self.plays[s];
         Near {
             dist,
-            time: self.plays[s].time,
+            time: play.time,
             seq: self.seqs[s],
             slot,
+            action: play.action,
         }
     }
 
