@@ -321,6 +321,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             cfg.game.scenario = s.clone();
             let game = game_of(&cfg)?;
             let (j, na) = (game.joint_states, game.joint_actions);
+            let initial_support = caql::belief::sparse::Initial::new(&game).support.len();
             for &e in &a.envs {
                 pb.set_prefix(format!("{s} E={e}"));
                 let dense = 2 * e as u128 * j as u128 * 4;
@@ -402,6 +403,10 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     "abap_search_env_steps_per_s": abap,
                     "searches_per_env_step": steps.searches / n.max(1.0),
                     "search_us_per_search": 1e6 * steps.wall.search / steps.searches.max(1.0),
+                    // What the update's work depends on: the environments on the initial
+                    // belief in a step, each adding to every state of its support.
+                    "initial_belief_envs_per_step": e as f64 * steps.initial / n.max(1.0),
+                    "initial_support_states": initial_support,
                     "train_phases_env_steps_per_s": train_phases,
                     "train_phases_cores_busy": cores_busy,
                     "no_coord_train_step_env_steps_per_s": no_coord,

@@ -61,6 +61,10 @@ pub struct Phases {
     /// Not seconds: the nearest-play searches made (one per distinct key whose plays a rule
     /// reads), so that the search's time can be read per search.
     pub searches: f64,
+    /// Not seconds: the environments that started a step from the initial belief (just
+    /// reset). Each adds to every state of that belief's support in the update, so their
+    /// number per step, against the support's size, tells what the update costs.
+    pub initial: f64,
 }
 
 impl Phases {
@@ -71,6 +75,7 @@ impl Phases {
             cpu: self.cpu.since(&before.cpu),
             insert: self.insert - before.insert,
             searches: self.searches - before.searches,
+            initial: self.initial - before.initial,
         }
     }
 }

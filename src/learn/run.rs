@@ -308,6 +308,8 @@ impl Envs {
         let na = self.game.joint_actions;
         let e_count = self.len();
         let use_history = team.uses_history();
+        let steps = &self.episode_steps;
+        self.phases.initial += (0..e_count).filter(|&e| !done[e] && steps[e] == 0).count() as f64;
         let mut clock = Clock::start();
         self.backend.observe(
             delta,

@@ -720,6 +720,14 @@ fn bench_reports_each_phase_and_its_busy_cores() {
             "{ratio}: {row}"
         );
     }
+    // The update's load: environments on the initial belief per step, at most E, and the
+    // states of that belief's support.
+    let initial = rate("initial_belief_envs_per_step");
+    assert!(
+        (0.0..=64.0).contains(&initial),
+        "{initial} of 64 on the initial belief"
+    );
+    assert!(rate("initial_support_states") > 0.0, "{row}");
     for p in ["search", "filter", "learn"] {
         let b = busy[p].as_f64().unwrap();
         assert!(

@@ -440,6 +440,37 @@ fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
     );
 }
 
+/// The step counts the environments that start it from the initial belief (`caql bench`
+/// reports them per step): every one at the first step, then those just reset.
+#[test]
+fn a_step_counts_the_environments_on_the_initial_belief() {
+    let g = game(2, CAMERA);
+    let mut c = cfg(Method::Caql);
+    c.learn.envs = 12;
+    let team = caql::config::Team::All(Method::Caql);
+    let backend = Device::Cpu.backend(&g, c.learn.envs).unwrap();
+    let mut envs = caql::learn::run::Envs::new(g.clone(), backend, 1, 0);
+    let mut history = caql::abap::history::History::new(500, c.abap.metric);
+    let done = vec![false; c.learn.envs];
+    let mut rewards = vec![0.0; c.learn.envs];
+    let mut step = |envs: &mut caql::learn::run::Envs, t: u64| {
+        let before = envs.phases.initial;
+        let fresh = envs.episode_steps.iter().filter(|&&s| s == 0).count();
+        envs.step(&c, &team, &mut history, t, true, 0.5, &done, &mut rewards)
+            .unwrap();
+        (envs.phases.initial - before, fresh)
+    };
+    assert_eq!(
+        step(&mut envs, 0),
+        (12.0, 12),
+        "all start on the initial belief"
+    );
+    envs.reset(&[0, 3, 7]);
+    let (counted, fresh) = step(&mut envs, 12);
+    assert!(fresh >= 3, "the three reset hold the initial belief");
+    assert_eq!(counted, fresh as f64, "the step counts those just reset");
+}
+
 /// The CPU backend's summed update equals one pass over the environments, entry by entry in
 /// environment order, bit for bit: with no environment on the initial belief (one pass), with
 /// few (one pass under soft aggregation, the reuse pass under the semi-gradient form) and with
