@@ -96,17 +96,26 @@ impl History {
 
     /// Whether a run of one norm and hash that a fresh play joined holds two different keys.
     /// The settled plays of a run hold one key (else `mixed` was set), so comparing each fresh
-    /// play of the run, and one settled play, with the run's first finds any pair.
+    /// play of the run, and one settled play, with the run's first finds any pair. The runs
+    /// are found in one pass over the merged order: nearly every key is held once, and a
+    /// look-up per fresh play cost more than the rest of the merge.
     fn mixes(&self, keys: &[NormKey], fresh: &[NormKey]) -> bool {
         let bits = |e: &NormKey| KeyBits::of(&self.plays[e.4 as usize].key);
         let mut at = 0;
-        while at < fresh.len() {
-            let run = (fresh[at].0, fresh[at].1);
-            let group = &fresh[at..at + fresh[at..].partition_point(|e| (e.0, e.1) == run)];
-            at += group.len();
-            let start = keys.partition_point(|e| (e.0, e.1) < run);
-            let in_run = &keys[start..start + keys[start..].partition_point(|e| (e.0, e.1) == run)];
-            if in_run.len() < 2 {
+        while at < keys.len() {
+            let run = (keys[at].0, keys[at].1);
+            let len = 1 + keys[at + 1..]
+                .iter()
+                .take_while(|e| (e.0, e.1) == run)
+                .count();
+            let in_run = &keys[at..at + len];
+            at += len;
+            if len < 2 {
+                continue;
+            }
+            let from = fresh.partition_point(|e| (e.0, e.1) < run);
+            let group = &fresh[from..from + fresh[from..].partition_point(|e| (e.0, e.1) == run)];
+            if group.is_empty() {
                 continue;
             }
             let first = bits(&in_run[0]);
