@@ -66,10 +66,11 @@ impl History {
         b.current = OnceLock::from(now);
     }
 
-    /// Whether the entry is the play its slot holds now (not one evicted since).
+    /// Whether the entry is a play still held (not one evicted since). Plays leave in the
+    /// order they came, so those held are the last `len` pushed: the entry's arrival number
+    /// says it without reading its slot.
     fn live(&self, e: &NormKey) -> bool {
-        let s = e.4 as usize;
-        s < self.seqs.len() && self.seqs[s] == !e.3
+        !e.3 > self.pushed - self.plays.len() as u64
     }
 
     fn merge(&self) -> Sorted {
