@@ -455,20 +455,16 @@ fn a_step_counts_the_environments_on_the_initial_belief() {
     let mut rewards = vec![0.0; c.learn.envs];
     let mut step = |envs: &mut caql::learn::run::Envs, t: u64| {
         let before = envs.phases.initial;
-        let fresh = envs.episode_steps.iter().filter(|&&s| s == 0).count();
         envs.step(&c, &team, &mut history, t, true, 0.5, &done, &mut rewards)
             .unwrap();
-        (envs.phases.initial - before, fresh)
+        envs.phases.initial - before
     };
-    assert_eq!(
-        step(&mut envs, 0),
-        (12.0, 12),
-        "all start on the initial belief"
-    );
+    assert_eq!(step(&mut envs, 0), 12.0, "all start on the initial belief");
+    // No episode ended at the first step (no goal is one move from the start, and the
+    // limit is longer), so the next step starts from the initial belief only where reset.
+    assert!(envs.last_goal.iter().all(|&g| !g) && c.learn.episode_limit != 1);
     envs.reset(&[0, 3, 7]);
-    let (counted, fresh) = step(&mut envs, 12);
-    assert!(fresh >= 3, "the three reset hold the initial belief");
-    assert_eq!(counted, fresh as f64, "the step counts those just reset");
+    assert_eq!(step(&mut envs, 12), 3.0, "the step counts those just reset");
 }
 
 /// The CPU backend's summed update equals one pass over the environments, entry by entry in
