@@ -91,7 +91,7 @@ pub struct History {
     capacity: usize,
     metric: Metric,
     plays: Vec<Play>,
-    seqs: Vec<u64>,
+    /// Plays pushed so far: the newest play's arrival number (`seq`).
     pushed: u64,
     /// Slot of the oldest play once full.
     next: usize,
@@ -121,7 +121,6 @@ impl History {
             capacity: capacity.clamp(1, MAX_CAPACITY),
             metric,
             plays: Vec::new(),
-            seqs: Vec::new(),
             pushed: 0,
             next: 0,
             norms: Vec::new(),
@@ -162,7 +161,24 @@ impl History {
     fn norm_key(&self, slot: u32) -> NormKey {
         let s = slot as usize;
         let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
-        (n, h, !self.plays[s].time, !self.seqs[s], slot)
+        (n, h, !self.plays[s].time, !self.seq(slot), slot)
+    }
+
+    /// The arrival number of the play in `slot` (the first push is 1). Slots fill in order
+    /// and then turn over oldest first, so it follows from the slot's place behind the newest
+    /// without a table: a search reads it for every play it measures, and a table as large as
+    /// the history would miss the cache there.
+    #[inline]
+    pub(super) fn seq(&self, slot: u32) -> u64 {
+        let (s, len) = (slot as usize, self.plays.len());
+        // Before the history is full, `next` stays 0 and the newest is the last slot.
+        let newest = self.next.checked_sub(1).unwrap_or(len - 1);
+        let back = if s <= newest {
+            newest - s
+        } else {
+            newest + len - s
+        };
+        self.pushed - back as u64
     }
 
     fn norm(&self, k: &BeliefKey) -> f64 {
@@ -217,7 +233,6 @@ impl History {
         self.light = OnceLock::new();
         if self.plays.len() < self.capacity {
             self.plays.push(play);
-            self.seqs.push(self.pushed);
             self.norms.push(0.0);
             self.hashes.push(0);
             self.index(self.plays.len() as u32 - 1);
@@ -225,7 +240,6 @@ impl History {
             let slot = self.next as u32;
             self.unindex(slot);
             self.plays[self.next] = play;
-            self.seqs[self.next] = self.pushed;
             self.index(slot);
             self.next = (self.next + 1) % self.capacity;
         }

@@ -433,3 +433,41 @@ fn the_approximate_search_is_exact_where_it_reads_every_play() {
         );
     }
 }
+
+/// Equal keys of one time tie, and the latest to arrive wins: before the history is full,
+/// as it turns over, and just after each wrap. The expected order is the pushes' own, not the
+/// history's bookkeeping, so a wrong arrival number for any slot fails here.
+#[test]
+fn ties_of_one_time_go_to_the_latest_arrival_as_the_history_turns_over() {
+    let key = BeliefKey::from_pairs([(3, 0.75), (4, 0.25)]);
+    let near = BeliefKey::from_pairs([(3, 0.5), (4, 0.5)]);
+    let mut h = History::new(7, Metric::L2);
+    for pushed in 1..=30u32 {
+        h.push(Play {
+            key,
+            action: pushed - 1,
+            time: 5,
+        });
+        let held = (pushed as usize).min(7);
+        for m in [1, 4, 7, 9] {
+            let want: Vec<u32> = (0..pushed).rev().take(m.min(held)).collect();
+            for (how, got) in [
+                ("exact", h.nearest(&near, m)),
+                ("scan", h.nearest_scan(&near, m)),
+                (
+                    "approximate",
+                    h.nearest_approx_in(&near, m, &mut Default::default()),
+                ),
+            ] {
+                let got: Vec<u32> = got.iter().map(|n| n.action).collect();
+                assert_eq!(got, want, "{how}, {pushed} pushed, m {m}");
+                let seqs: Vec<u64> = h.nearest(&near, m).iter().map(|n| n.seq).collect();
+                let want_seqs: Vec<u64> = want.iter().map(|&a| a as u64 + 1).collect();
+                assert_eq!(
+                    seqs, want_seqs,
+                    "{how} arrival numbers, {pushed} pushed, m {m}"
+                );
+            }
+        }
+    }
+}

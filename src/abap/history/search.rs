@@ -678,7 +678,7 @@ impl History {
         Near {
             dist,
             time: play.time,
-            seq: self.seqs[s],
+            seq: self.seq(slot),
             slot,
             action: play.action,
         }
