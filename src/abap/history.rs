@@ -71,11 +71,48 @@ impl Fifo {
 /// One state's postings split by `bucket`: a query walks only the buckets whose probabilities
 /// could bring a play within the m-th distance at that state.
 #[derive(Debug, Clone, Default)]
-struct Postings([Fifo; BUCKETS]);
+struct Postings {
+    /// Bit b is set while bucket b holds a posting, and `count` is the postings in all: a
+    /// state's 16 buckets span eight cache lines, and most are empty, so the searches read
+    /// these two (in the first line) rather than every bucket.
+    held: u16,
+    count: u32,
+    buckets: [Fifo; BUCKETS],
+}
 
 impl Postings {
     fn len(&self) -> usize {
-        self.0.iter().map(Fifo::len).sum()
+        self.count as usize
+    }
+
+    /// Bucket `b`'s live postings, oldest first.
+    #[inline]
+    fn live(&self, b: usize) -> &[(u32, f32)] {
+        if self.held >> b & 1 == 0 {
+            return &[];
+        }
+        self.buckets[b].live()
+    }
+
+    /// Bucket `b`'s number of postings.
+    #[inline]
+    fn len_of(&self, b: usize) -> usize {
+        self.live(b).len()
+    }
+
+    fn push(&mut self, b: usize, posting: (u32, f32)) {
+        self.buckets[b].items.push(posting);
+        self.held |= 1 << b;
+        self.count += 1;
+    }
+
+    fn pop_front(&mut self, b: usize, slot: u32) {
+        let fifo = &mut self.buckets[b];
+        fifo.pop_front(slot);
+        if fifo.len() == 0 {
+            self.held &= !(1 << b);
+        }
+        self.count -= 1;
     }
 }
 
@@ -213,8 +250,7 @@ impl History {
         self.hashes[s] = bits.hash64();
         self.by_norm.note_push(slot);
         for (x, p) in key.entries() {
-            let list = &mut self.postings_mut(x).0[bucket(p)];
-            list.items.push((slot, p));
+            self.postings_mut(x).push(bucket(p), (slot, p));
         }
     }
 
@@ -223,7 +259,7 @@ impl History {
         let key = self.plays[s].key;
         for (x, p) in key.entries() {
             let at = self.places[x as usize] as usize;
-            self.lists[at].0[bucket(p)].pop_front(slot);
+            self.lists[at].pop_front(bucket(p), slot);
         }
     }
 

@@ -34,7 +34,7 @@ impl History {
                 continue;
             };
             for b in outward(bucket(q.p[i])) {
-                for &(slot, _) in lists.0[b].live().iter().rev() {
+                for &(slot, _) in lists.live(b).iter().rev() {
                     let s = slot as usize;
                     if w.at[s] == UNMET {
                         w.at[s] = 0;

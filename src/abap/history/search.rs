@@ -332,19 +332,19 @@ impl History {
             // where many postings lie in the buckets around it, the bound they give may leave
             // those unwalked.
             let home = bucket(qx);
-            self.walk(lists.0[home].live(), qx, j == 0, w);
+            self.walk(lists.live(home), qx, j == 0, w);
             let r = reach(upper);
             let around: usize = (0..BUCKETS)
                 .filter(|&b| b != home && within(b, r))
-                .map(|b| lists.0[b].len())
+                .map(|b| lists.len_of(b))
                 .sum();
             if around >= REFRESH_AFTER && w.list.len() >= m {
                 upper = upper.min(self.upper_bound(qn, m, w));
             }
             let r = reach(upper);
-            for (b, list) in lists.0.iter().enumerate() {
+            for b in 0..BUCKETS {
                 if b != home && within(b, r) {
-                    self.walk(list.live(), qx, j == 0, w);
+                    self.walk(lists.live(b), qx, j == 0, w);
                 }
             }
             // The bound costs a pass over the plays met, so it is sought again only once
@@ -621,7 +621,7 @@ impl History {
         let want = SEED_PLAYS * m;
         w.values.clear();
         for b in outward(bucket(qx)) {
-            let list = lists.0[b].live();
+            let list = lists.live(b);
             let take = list.len().min(want - w.values.len());
             w.values.extend(list[..take].iter().map(|&(slot, px)| {
                 qn + self.norms[slot as usize] - 2.0 * self.metric.shared(qx, px)
