@@ -120,6 +120,10 @@ impl Postings {
 /// of one key and norm in `Near`'s order.
 type NormKey = (u64, u64, u64, u64, u32);
 
+/// Cache lines of a bucket `History::ask_for_place` asks for: the approximate search reads 4m
+/// postings (six lines at m = 12).
+const ASKED_LINES: usize = 6;
+
 /// `History::places` of a joint state no key has held.
 const NO_LISTS: u32 = u32::MAX;
 
@@ -227,6 +231,21 @@ impl History {
     fn postings(&self, x: u32) -> Option<&Postings> {
         let at = *self.places.get(x as usize)?;
         self.lists.get(at as usize)
+    }
+
+    /// Asks for the first postings the approximate search at `place`
+    /// (`BeliefKey::search_place`) reads: the newest of its home bucket.
+    pub fn ask_for_place(&self, place: u64) {
+        let (x, p) = ((place >> 32) as u32, f32::from_bits(place as u32));
+        let Some(lists) = self.postings(x) else {
+            return;
+        };
+        let live = lists.live(bucket(p));
+        let per_line = 64 / std::mem::size_of::<(u32, f32)>();
+        for line in 0..live.len().div_ceil(per_line).min(ASKED_LINES) {
+            let at = line * per_line;
+            crate::prefetch::prefetch(&live[live.len() - 1 - at]);
+        }
     }
 
     /// The lists of joint state `x`, made empty the first time.

@@ -248,19 +248,27 @@ impl Envs {
             .iter_mut()
             .for_each(Vec::clear);
         self.found.resize_with(order.len(), Vec::new);
+        // In runs of queries; the approximate search asks for the next one's first postings
+        // while it searches (the exact one reads hundreds a query, and gained nothing).
+        let ask = search == Search::Approximate;
         self.found[..order.len()]
-            .par_iter_mut()
-            .zip(order.par_iter())
+            .par_chunks_mut(QUERY_RUN)
+            .zip(order.par_chunks(QUERY_RUN))
             .for_each_init(
                 || Lent::from(&self.scratch),
-                |w, (out, &(_, q))| {
-                    out.clear();
-                    let key = &keys[queries[q as usize]];
-                    let near = match search {
-                        Search::Exact => history.nearest_in(key, m, w),
-                        Search::Approximate => history.nearest_approx_in(key, m, w),
-                    };
-                    out.extend(near.into_iter().map(|n| (n.action, n.time)));
+                |w, (outs, run)| {
+                    for (i, (out, &(_, q))) in outs.iter_mut().zip(run).enumerate() {
+                        if let Some(&(place, _)) = run.get(i + 1).filter(|_| ask) {
+                            history.ask_for_place(place);
+                        }
+                        out.clear();
+                        let key = &keys[queries[q as usize]];
+                        let near = match search {
+                            Search::Exact => history.nearest_in(key, m, w),
+                            Search::Approximate => history.nearest_approx_in(key, m, w),
+                        };
+                        out.extend(near.into_iter().map(|n| (n.action, n.time)));
+                    }
                 },
             );
         for (found, &(_, q)) in self.found.iter_mut().zip(order.iter()) {
@@ -529,6 +537,9 @@ impl Envs {
 }
 
 /// Fails on the first non-finite value among the running environments' rows of `q`.
+/// Queries a search task takes in turn (`Envs::nearest_plays`).
+const QUERY_RUN: usize = 16;
+
 fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::error::Result<()> {
     let bad = q
         .chunks_exact(na)
