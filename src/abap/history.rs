@@ -94,12 +94,6 @@ impl Postings {
         self.buckets[b].live()
     }
 
-    /// Bucket `b`'s number of postings.
-    #[inline]
-    fn len_of(&self, b: usize) -> usize {
-        self.live(b).len()
-    }
-
     fn push(&mut self, b: usize, posting: (u32, f32)) {
         self.buckets[b].items.push(posting);
         self.held |= 1 << b;

@@ -139,7 +139,7 @@ fn abap_coordinates_on_a_continuous_state_game() {
             let near: Vec<(u32, u64)> = h
                 .nearest(&key, 12)
                 .into_iter()
-                .map(|n| (h.play(n.slot).action, h.play(n.slot).time))
+                .map(|n| (n.action, n.time))
                 .collect();
             let mut u = 0;
             for (i, rng) in rngs.iter_mut().enumerate() {

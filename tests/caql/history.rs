@@ -459,9 +459,9 @@ fn ties_of_one_time_go_to_the_latest_arrival_as_the_history_turns_over() {
                     h.nearest_approx_in(&near, m, &mut Default::default()),
                 ),
             ] {
+                let seqs: Vec<u64> = got.iter().map(|n| n.seq).collect();
                 let got: Vec<u32> = got.iter().map(|n| n.action).collect();
                 assert_eq!(got, want, "{how}, {pushed} pushed, m {m}");
-                let seqs: Vec<u64> = h.nearest(&near, m).iter().map(|n| n.seq).collect();
                 let want_seqs: Vec<u64> = want.iter().map(|&a| a as u64 + 1).collect();
                 assert_eq!(
                     seqs, want_seqs,

@@ -336,7 +336,7 @@ impl History {
             let r = reach(upper);
             let around: usize = (0..BUCKETS)
                 .filter(|&b| b != home && within(b, r))
-                .map(|b| lists.len_of(b))
+                .map(|b| lists.live(b).len())
                 .sum();
             if around >= REFRESH_AFTER && w.list.len() >= m {
                 upper = upper.min(self.upper_bound(qn, m, w));
