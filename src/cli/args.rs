@@ -98,8 +98,10 @@ pub(crate) enum Cmd {
         /// A small run that finishes in minutes on 2 cores.
         #[arg(long)]
         quick: bool,
-        #[arg(short, long, default_value = "results")]
-        out: PathBuf,
+        /// Where the tables, figures and runs go (default: results, or results/quick with
+        /// --quick, so that a quick run leaves the full-size tables as they are).
+        #[arg(short, long)]
+        out: Option<PathBuf>,
         /// Only these scenario ids (default: all six).
         #[arg(long, value_delimiter = ',')]
         scenarios: Vec<String>,

@@ -182,7 +182,11 @@ fn dispatch(cli: &Session) -> Result<()> {
             out,
             scenarios,
             set,
-        } => reproduce::reproduce(cli, *quick, out, scenarios, set),
+        } => {
+            let default = if *quick { "results/quick" } else { "results" };
+            let out = out.clone().unwrap_or_else(|| default.into());
+            reproduce::reproduce(cli, *quick, &out, scenarios, set)
+        }
         Cmd::Teams {
             scenarios,
             partners,

@@ -189,6 +189,32 @@ fn reproduce_side_by_side_matches_one_job_at_a_time() {
     assert!(!dir.join("bad").exists(), "nothing written on bad input");
 }
 
+/// A quick reproduce without `-o` writes under results/quick, never over the full-size tables
+/// in results/ (the README's first command runs it in the repository).
+#[test]
+fn a_quick_reproduce_leaves_the_full_tables_alone() {
+    let dir = scratch("repro-quick");
+    std::fs::create_dir_all(dir.join("results")).unwrap();
+    std::fs::write(dir.join("results/table1.md"), "full size").unwrap();
+    let st = Command::new(env!("CARGO_BIN_EXE_caql"))
+        .current_dir(&dir)
+        .args(["--quiet", "--backend", "cpu", "reproduce", "--quick"])
+        .args(["--scenarios", "isr", "--set", "learn.transitions=2000"])
+        .args(["--set", "eval.trials=8", "--set", "eval.horizon=40"])
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("results/table1.md")).unwrap(),
+        "full size"
+    );
+    assert!(dir.join("results/quick/table1.json").exists());
+}
+
 #[test]
 fn sweep_runs_every_seed_and_reports_them() {
     let dir = scratch("sweep");
