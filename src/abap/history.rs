@@ -114,10 +114,6 @@ impl Postings {
 /// of one key and norm in `Near`'s order.
 type NormKey = (u64, u64, u64, u64, u32);
 
-/// Cache lines of a bucket `History::ask_for_place` asks for: the approximate search reads 4m
-/// postings (six lines at m = 12).
-const ASKED_LINES: usize = 6;
-
 /// `History::places` of a joint state no key has held.
 const NO_LISTS: u32 = u32::MAX;
 
@@ -227,18 +223,39 @@ impl History {
         self.lists.get(at as usize)
     }
 
-    /// Asks for the first postings the approximate search at `place`
-    /// (`BeliefKey::search_place`) reads: the newest of its home bucket.
-    pub fn ask_for_place(&self, place: u64) {
+    /// Asks for the lists of the joint state at `place` (`BeliefKey::search_place`): the
+    /// first step of `ask_for_place`, a query earlier, so that it finds them in the cache.
+    pub fn ask_for_lists(&self, place: u64) {
+        let x = (place >> 32) as usize;
+        if let Some(&at) = self.places.get(x)
+            && let Some(lists) = self.lists.get(at as usize)
+        {
+            let start = (lists as *const Postings).cast::<u8>();
+            for line in 0..std::mem::size_of::<Postings>().div_ceil(64) {
+                crate::prefetch::prefetch(start.wrapping_add(64 * line));
+            }
+        }
+    }
+
+    /// Asks for the postings the approximate search at `place` reads first with `m` plays
+    /// an answer: the newest of its home bucket, then of the buckets outward, as it reads them.
+    pub fn ask_for_place(&self, place: u64, m: usize) {
         let (x, p) = ((place >> 32) as u32, f32::from_bits(place as u32));
         let Some(lists) = self.postings(x) else {
             return;
         };
-        let live = lists.live(bucket(p));
         let per_line = 64 / std::mem::size_of::<(u32, f32)>();
-        for line in 0..live.len().div_ceil(per_line).min(ASKED_LINES) {
-            let at = line * per_line;
-            crate::prefetch::prefetch(&live[live.len() - 1 - at]);
+        let mut left = approximate::PER_ANSWER * m;
+        for b in search::outward(bucket(p)) {
+            let live = lists.live(b);
+            let take = live.len().min(left);
+            for at in (0..take).step_by(per_line) {
+                crate::prefetch::prefetch(&live[live.len() - 1 - at]);
+            }
+            left -= take;
+            if left == 0 {
+                return;
+            }
         }
     }
 

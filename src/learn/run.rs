@@ -248,8 +248,9 @@ impl Envs {
             .iter_mut()
             .for_each(Vec::clear);
         self.found.resize_with(order.len(), Vec::new);
-        // In runs of queries; the approximate search asks for the next one's first postings
-        // while it searches (the exact one reads hundreds a query, and gained nothing).
+        // In runs of queries; the approximate search asks for the lists of the query after
+        // next, and for the next one's first postings, while it searches (the exact one reads
+        // hundreds a query, and gained nothing). Asked further ahead, they gained no more.
         let ask = search == Search::Approximate;
         self.found[..order.len()]
             .par_chunks_mut(QUERY_RUN)
@@ -258,8 +259,13 @@ impl Envs {
                 || Lent::from(&self.scratch),
                 |w, (outs, run)| {
                     for (i, (out, &(_, q))) in outs.iter_mut().zip(run).enumerate() {
-                        if let Some(&(place, _)) = run.get(i + 1).filter(|_| ask) {
-                            history.ask_for_place(place);
+                        if ask {
+                            if let Some(&(place, _)) = run.get(i + 2) {
+                                history.ask_for_lists(place);
+                            }
+                            if let Some(&(place, _)) = run.get(i + 1) {
+                                history.ask_for_place(place, m);
+                            }
                         }
                         out.clear();
                         let key = &keys[queries[q as usize]];

@@ -13,7 +13,7 @@ use super::{History, bucket};
 use crate::abap::key::BeliefKey;
 
 /// Plays measured per play of the answer.
-const PER_ANSWER: usize = 4;
+pub(super) const PER_ANSWER: usize = 4;
 
 impl History {
     /// About the `m` plays nearest `q`, nearest first (ties: most recent first); the exact
