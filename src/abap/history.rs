@@ -223,8 +223,8 @@ impl History {
         self.lists.get(at as usize)
     }
 
-    /// Asks for the lists of the joint state at `place` (`BeliefKey::search_place`): the
-    /// first step of `ask_for_place`, a query earlier, so that it finds them in the cache.
+    /// Asks for the lists of the joint state at `place` (`BeliefKey::search_place`), a query
+    /// before `ask_for_place`, which reads them to find its bucket.
     pub fn ask_for_lists(&self, place: u64) {
         let x = (place >> 32) as usize;
         if let Some(&at) = self.places.get(x)
@@ -237,8 +237,9 @@ impl History {
         }
     }
 
-    /// Asks for the postings the approximate search at `place` reads first with `m` plays
-    /// an answer: the newest of its home bucket, then of the buckets outward, as it reads them.
+    /// Asks for the postings a search at `place` reads first with `m` plays an answer: the
+    /// newest 4m of its home bucket, then of the buckets outward, in the order the approximate
+    /// search reads them (the exact one walks the home bucket whole).
     pub fn ask_for_place(&self, place: u64, m: usize) {
         let (x, p) = ((place >> 32) as u32, f32::from_bits(place as u32));
         let Some(lists) = self.postings(x) else {

@@ -248,10 +248,9 @@ impl Envs {
             .iter_mut()
             .for_each(Vec::clear);
         self.found.resize_with(order.len(), Vec::new);
-        // In runs of queries; the approximate search asks for the lists of the query after
-        // next, and for the next one's first postings, while it searches (the exact one reads
-        // hundreds a query, and gained nothing). Asked further ahead, they gained no more.
-        let ask = search == Search::Approximate;
+        // In runs of queries; each search asks for the lists of the query after next, and for
+        // the next one's newest postings near its mode (all the approximate search reads, the
+        // start of the exact one's walk), while it works. Further ahead gained no more.
         self.found[..order.len()]
             .par_chunks_mut(QUERY_RUN)
             .zip(order.par_chunks(QUERY_RUN))
@@ -259,13 +258,11 @@ impl Envs {
                 || Lent::from(&self.scratch),
                 |w, (outs, run)| {
                     for (i, (out, &(_, q))) in outs.iter_mut().zip(run).enumerate() {
-                        if ask {
-                            if let Some(&(place, _)) = run.get(i + 2) {
-                                history.ask_for_lists(place);
-                            }
-                            if let Some(&(place, _)) = run.get(i + 1) {
-                                history.ask_for_place(place, m);
-                            }
+                        if let Some(&(place, _)) = run.get(i + 2) {
+                            history.ask_for_lists(place);
+                        }
+                        if let Some(&(place, _)) = run.get(i + 1) {
+                            history.ask_for_place(place, m);
                         }
                         out.clear();
                         let key = &keys[queries[q as usize]];
