@@ -471,3 +471,42 @@ fn ties_of_one_time_go_to_the_latest_arrival_as_the_history_turns_over() {
         }
     }
 }
+
+/// The searches' asks ahead (`ask_for_lists`, `ask_for_place`) only hint at memory: at any
+/// place, a state never held, one far beyond the largest held, a bucket shorter than the
+/// postings asked for, an empty history, they neither fail nor change an answer.
+#[test]
+fn asking_ahead_for_any_place_changes_no_answer() {
+    let mut rng = Stream::new(21, 0);
+    let empty = History::new(50, Metric::L2);
+    let q = random_key(&mut rng, 30);
+    for place in [0, q.search_place(), u64::MAX] {
+        empty.ask_for_lists(place);
+        empty.ask_for_place(place, 12);
+    }
+    let mut h = History::new(300, Metric::L2);
+    for t in 0..700u64 {
+        h.push(Play {
+            key: random_key(&mut rng, 30),
+            action: rng.below(16) as u32,
+            time: t / 4,
+        });
+    }
+    let queries: Vec<BeliefKey> = (0..40).map(|_| random_key(&mut rng, 40)).collect();
+    let before: Vec<_> = queries.iter().map(|q| h.nearest(q, 12)).collect();
+    let far = (u32::MAX as u64) << 32 | 0.5f32.to_bits() as u64;
+    for q in &queries {
+        for place in [
+            q.search_place(),
+            far,
+            (35u64 << 32) | 1.0f32.to_bits() as u64,
+        ] {
+            for m in [1, 12, 1000] {
+                h.ask_for_lists(place);
+                h.ask_for_place(place, m);
+            }
+        }
+    }
+    let after: Vec<_> = queries.iter().map(|q| h.nearest(q, 12)).collect();
+    assert_eq!(before, after);
+}
