@@ -226,10 +226,7 @@ impl History {
     /// Asks for the lists of the joint state at `place` (`BeliefKey::search_place`), a query
     /// before `ask_for_place`, which reads them to find its bucket.
     pub fn ask_for_lists(&self, place: u64) {
-        let x = (place >> 32) as usize;
-        if let Some(&at) = self.places.get(x)
-            && let Some(lists) = self.lists.get(at as usize)
-        {
+        if let Some(lists) = self.postings((place >> 32) as u32) {
             let start = (lists as *const Postings).cast::<u8>();
             for line in 0..std::mem::size_of::<Postings>().div_ceil(64) {
                 crate::prefetch::prefetch(start.wrapping_add(64 * line));

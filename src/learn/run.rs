@@ -539,10 +539,10 @@ impl Envs {
     }
 }
 
-/// Fails on the first non-finite value among the running environments' rows of `q`.
 /// Queries a search task takes in turn (`Envs::nearest_plays`).
 const QUERY_RUN: usize = 16;
 
+/// Fails on the first non-finite value among the running environments' rows of `q`.
 fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::error::Result<()> {
     let bad = q
         .chunks_exact(na)

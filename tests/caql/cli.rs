@@ -1,3 +1,4 @@
+use super::assert_ran;
 use std::process::Command;
 
 pub(super) fn caql(args: &[&str]) -> (i32, String, String) {
@@ -473,11 +474,7 @@ fn run_folders_stay_consistent() {
         ])
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert_ran(&st);
     let (code, _, err) = caql(&[
         "--quiet",
         "--backend",

@@ -34,6 +34,15 @@ fn benchmarks() -> Option<PathBuf> {
     }
 }
 
+/// Asserts that a run of the binary succeeded, showing its standard error if not.
+fn assert_ran(out: &std::process::Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn parse_err(text: &str) -> String {
     Pomdp::parse(text, Path::new("t.POMDP"))
         .unwrap_err()

@@ -165,11 +165,7 @@ fn reproduce_side_by_side_matches_one_job_at_a_time() {
             .arg(&out)
             .output()
             .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
+        assert_ran(&st);
         let text = std::fs::read_to_string(out.join("table1.json")).unwrap();
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
         assert_eq!(v["scenarios"].as_array().unwrap().len(), 2);
@@ -203,11 +199,7 @@ fn a_quick_reproduce_leaves_the_full_tables_alone() {
         .args(["--set", "eval.trials=8", "--set", "eval.horizon=40"])
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert_ran(&st);
     assert_eq!(
         std::fs::read_to_string(dir.join("results/table1.md")).unwrap(),
         "full size"
@@ -321,11 +313,7 @@ fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
             .arg(&cut)
             .output()
             .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
+        assert_ran(&st);
     } else {
         // The signal came after the last step: the run finished normally.
         assert!(out.status.success(), "{msg}");
@@ -559,10 +547,6 @@ fn an_early_ctrl_c_still_writes_a_checkpoint() {
         .args(["--set", "learn.transitions=64"])
         .output()
         .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    assert_ran(&st);
     assert!(cut.join("params.bin").exists() && !cut.join("checkpoint.bin").exists());
 }
