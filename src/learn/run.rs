@@ -255,8 +255,8 @@ impl Envs {
             .par_chunks_mut(QUERY_RUN)
             .zip(order.par_chunks(QUERY_RUN))
             .for_each_init(
-                || Lent::from(&self.scratch),
-                |w, (outs, run)| {
+                || (Lent::from(&self.scratch), Vec::new()),
+                |(w, near), (outs, run)| {
                     for (i, (out, &(_, q))) in outs.iter_mut().zip(run).enumerate() {
                         if let Some(&(place, _)) = run.get(i + 2) {
                             history.ask_for_lists(place);
@@ -266,11 +266,11 @@ impl Envs {
                         }
                         out.clear();
                         let key = &keys[queries[q as usize]];
-                        let near = match search {
-                            Search::Exact => history.nearest_in(key, m, w),
-                            Search::Approximate => history.nearest_approx_in(key, m, w),
-                        };
-                        out.extend(near.into_iter().map(|n| (n.action, n.time)));
+                        match search {
+                            Search::Exact => *near = history.nearest_in(key, m, w),
+                            Search::Approximate => history.nearest_approx_into(key, m, w, near),
+                        }
+                        out.extend(near.iter().map(|n| (n.action, n.time)));
                     }
                 },
             );

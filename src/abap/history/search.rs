@@ -92,7 +92,7 @@ pub struct Scratch {
     pub(super) at: Vec<u32>,
     /// The plays met, in the order they were met.
     pub(super) list: Vec<u32>,
-    cand: Vec<(f64, u32)>,
+    pub(super) cand: Vec<(f64, u32)>,
     /// The m plays met of smallest partial bound (`upper_bound`), by their place in `list`.
     top: Vec<(f64, u32)>,
     values: Vec<f64>,
