@@ -37,7 +37,10 @@ pub fn neg_pow(x: f32, power: f32) -> f32 {
             + f * (1.0 / 2.0
                 + f * (1.0 / 6.0
                     + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0 + f / 5040.0))))));
-    exp * f32::from_bits(((i as i32 + 127) as u32) << 23)
+    // i is whole and in [-126, 0], so adding ROUND leaves it exactly in the low bits: read
+    // there, not by `as i32`, whose saturating rules the compiler kept lane by lane.
+    let whole = (i + ROUND).to_bits() as i32 - ROUND.to_bits() as i32;
+    exp * f32::from_bits(((whole + 127) as u32) << 23)
 }
 
 /// `alpha0 (1 + n / scale)^(-power)` for each count n of `counts`, in place.
@@ -57,10 +60,31 @@ pub fn visits_alphas(counts: &mut [f32], alpha0: f32, scale: f32, power: f32) {
     visits_alphas_plain(counts, alpha0, scale, power);
 }
 
+/// Lanes of the widest vector form.
+const LANES: usize = 16;
+
+/// In whole vectors of `LANES`, the last one padded: the update asks for about one belief's
+/// worth of step sizes at a time (some 30), and the compiled loop left up to 15 of them to
+/// scalar code, most of the work. Each lane is computed on its own, so the padding changes
+/// no other lane's bits.
 #[inline(always)]
 fn visits_alphas_plain(counts: &mut [f32], alpha0: f32, scale: f32, power: f32) {
-    for n in counts {
-        *n = alpha0 * neg_pow(1.0 + *n / scale, power);
+    let one = |n: f32| alpha0 * neg_pow(1.0 + n / scale, power);
+    let mut chunks = counts.chunks_exact_mut(LANES);
+    for chunk in chunks.by_ref() {
+        let lanes: &mut [f32; LANES] = chunk.try_into().expect("a whole chunk");
+        for n in lanes.iter_mut() {
+            *n = one(*n);
+        }
+    }
+    let rest = chunks.into_remainder();
+    if !rest.is_empty() {
+        let mut lanes = [0.0f32; LANES];
+        lanes[..rest.len()].copy_from_slice(rest);
+        for n in lanes.iter_mut() {
+            *n = one(*n);
+        }
+        rest.copy_from_slice(&lanes[..rest.len()]);
     }
 }
 
@@ -80,26 +104,40 @@ unsafe fn visits_alphas_avx512(counts: &mut [f32], alpha0: f32, scale: f32, powe
 
 #[cfg(test)]
 mod tests {
-    /// Every vector form this CPU can run gives the scalar loop's bits.
+    /// Lengths about a whole vector and about none, where padding could go wrong.
+    const LENS: [usize; 8] = [0, 1, 15, 16, 17, 31, 33, 1000];
+
+    /// Every vector form this CPU can run gives the scalar loop's bits, at any length.
     #[test]
     fn each_vector_form_gives_the_scalar_bits() {
+        let bits = |v: &[f32]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
         let counts: Vec<f32> = (0..1000).map(|i| (i as f32).powf(1.7) * 0.013).collect();
         let mut scalar = counts.clone();
-        super::visits_alphas_plain(&mut scalar, 0.5, 10.0, 0.6);
-        let bits = |v: &[f32]| v.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+        for n in &mut scalar {
+            *n = 0.5 * super::neg_pow(1.0 + *n / 10.0, 0.6);
+        }
+        for len in LENS {
+            let mut v = counts[..len].to_vec();
+            super::visits_alphas_plain(&mut v, 0.5, 10.0, 0.6);
+            assert_eq!(bits(&v), bits(&scalar[..len]), "padded, {len}");
+        }
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx2") {
-                let mut v = counts.clone();
-                // SAFETY: the CPU has AVX2, checked just above.
-                unsafe { super::visits_alphas_avx2(&mut v, 0.5, 10.0, 0.6) };
-                assert_eq!(bits(&v), bits(&scalar), "AVX2");
+                for len in LENS {
+                    let mut v = counts[..len].to_vec();
+                    // SAFETY: the CPU has AVX2, checked just above.
+                    unsafe { super::visits_alphas_avx2(&mut v, 0.5, 10.0, 0.6) };
+                    assert_eq!(bits(&v), bits(&scalar[..len]), "AVX2, {len}");
+                }
             }
             if std::arch::is_x86_feature_detected!("avx512f") {
-                let mut v = counts.clone();
-                // SAFETY: the CPU has AVX-512F, checked just above.
-                unsafe { super::visits_alphas_avx512(&mut v, 0.5, 10.0, 0.6) };
-                assert_eq!(bits(&v), bits(&scalar), "AVX-512");
+                for len in LENS {
+                    let mut v = counts[..len].to_vec();
+                    // SAFETY: the CPU has AVX-512F, checked just above.
+                    unsafe { super::visits_alphas_avx512(&mut v, 0.5, 10.0, 0.6) };
+                    assert_eq!(bits(&v), bits(&scalar[..len]), "AVX-512, {len}");
+                }
             }
         }
     }
