@@ -327,6 +327,9 @@ const PLAN_BLOCK: usize = 64;
 /// Environments per task of the plan's estimate.
 const PLAN_ENVS: usize = 1024;
 
+/// Environments ahead whose entries the plan asks for.
+const PLAN_AHEAD: usize = 6;
+
 impl Plan {
     /// Plans a step over `states` joint states in at most `parts` ranges; `initial`: the
     /// environments on the initial belief by joint action, and whether the reuse pass takes
@@ -374,7 +377,17 @@ impl Plan {
             .zip(prev.par_chunks(PLAN_ENVS).zip(coeff.par_chunks(PLAN_ENVS)))
             .map(|(spans, (prev, coeff))| {
                 let mut cost = vec![0u32; blocks];
-                for ((span, b), &c) in spans.iter_mut().zip(prev).zip(coeff) {
+                // Each belief's entries lie at their own place (this is the step's first read
+                // of them): asked for a few environments ahead.
+                for (i, ((span, b), &c)) in spans.iter_mut().zip(prev).zip(coeff).enumerate() {
+                    if let Some(next) = prev.get(i + PLAN_AHEAD) {
+                        prefetch(next.idx.as_ptr());
+                        prefetch(
+                            next.idx
+                                .as_ptr()
+                                .wrapping_add(next.idx.len().saturating_sub(1)),
+                        );
+                    }
                     *span = match (b.idx.first(), b.idx.last()) {
                         _ if c == 0.0 => (u32::MAX, 0),
                         _ if b.initial => (0, u32::MAX),
