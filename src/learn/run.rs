@@ -45,8 +45,10 @@ pub struct Envs {
     /// and each query's answer.
     first_of: HashMap64<u32>,
     first_odd: KeyMap<u32>,
-    /// Each environment's key with its hash (worked out on every core).
+    /// Each environment's key with its hash, and where its search reads
+    /// (`BeliefKey::search_place`), worked out on every core while the key is in the cache.
     hashed: Vec<HashedKey>,
+    places: Vec<u64>,
     query_of: Vec<u32>,
     /// The environment that asks each distinct query.
     queries: Vec<usize>,
@@ -105,6 +107,7 @@ impl Envs {
             first_of: Default::default(),
             first_odd: KeyMap::default(),
             hashed: Vec::new(),
+            places: Vec::new(),
             query_of: Vec::new(),
             queries: Vec::new(),
             answers: Vec::new(),
@@ -176,8 +179,8 @@ impl Envs {
         self.keys
             .par_iter()
             .with_min_len(256)
-            .map(HashedKey::of)
-            .collect_into_vec(&mut self.hashed);
+            .map(|k| (HashedKey::of(k), k.search_place()))
+            .unzip_into_vecs(&mut self.hashed, &mut self.places);
         // Whether each environment's rules read the plays, on every core: D is unpacked only
         // under the option.
         let (na, words) = (
@@ -232,15 +235,13 @@ impl Envs {
         self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
         // Searched by `search_place`, not in environment order: on a saved CMU* history that
         // is a quarter faster on two threads. Each answer depends on its key alone. The
-        // places are worked out once before the sort, not at each comparison.
-        let order = &mut self.search_order;
+        // places were worked out with the hashes, not at each comparison.
+        let (order, places) = (&mut self.search_order, &self.places);
         order.clear();
-        order.par_extend(
+        order.extend(
             (0..queries.len() as u32)
-                .into_par_iter()
-                .with_min_len(256)
                 .filter(|&q| needed[q as usize])
-                .map(|q| (keys[queries[q as usize]].search_place(), q)),
+                .map(|q| (places[queries[q as usize]], q)),
         );
         order.par_sort_unstable();
         self.answers.resize_with(queries.len(), Vec::new);
