@@ -644,23 +644,29 @@ pub(super) fn update_range(s: &Step, r: Range, w: &mut Scratch) {
     // actions not updated add -0.0, which leaves every value as it is.
     let whole = (!shared.is_empty() && na == ROW).then(|| {
         let (mut delta, mut zero, mut active) = ([-0.0f32; ROW], [-0.0f32; ROW], 0u64);
+        // The row's sharing flags read as one word: a byte of 1 for each joint action updated.
+        let mut sharing = 0u128;
         for &a in &w.actions {
             let (a, lead) = (a as usize, &s.leads[a as usize]);
             delta[a] = lead.delta;
             active |= 1 << a;
+            sharing |= 1 << (8 * a);
             // `add_step`'s later additions of 0.0 turn a -0.0 into 0.0, once; -0.0 adds nothing.
             if lead.pushes > 1 {
                 zero[a] = 0.0;
             }
         }
-        (delta, zero, active)
+        (delta, zero, active, sharing)
     });
     for &x in support {
         let row = (x as usize - lo) * na;
-        if let Some((delta, zero, active)) = &whole {
+        if let Some((delta, zero, active, sharing)) = &whole {
             // Rows of 16 start at a multiple of 16, so a row's bits lie in one word.
             let unreached = (w.reached[row / 64] >> (row % 64)) & active == 0;
-            if unreached && w.actions.iter().all(|&a| shared[row + a as usize]) {
+            let flags: &[u8; ROW] = bytemuck::cast_slice(&shared[row..row + ROW])
+                .try_into()
+                .expect("a row of flags");
+            if unreached && u128::from_le_bytes(*flags) & sharing == *sharing {
                 let t: &mut [f32; ROW] = (&mut theta[row..row + ROW]).try_into().unwrap();
                 for a in 0..ROW {
                     t[a] = (t[a] + delta[a]) + zero[a];
