@@ -241,21 +241,30 @@ impl Metric {
     }
 
     /// Distance between two keys (for L2, the squared distance: the order is the same).
+    /// The terms are summed in the order of the joint states, each `term(a, b)` with 0 for a
+    /// state the key lacks; while both keys have entries left, the merge picks by arithmetic
+    /// rather than by branch, since which key's state comes next is a coin toss.
     pub fn distance(self, a: &BeliefKey, b: &BeliefKey) -> f64 {
+        let (na, nb) = ((a.len as usize).min(KEY_LEN), (b.len as usize).min(KEY_LEN));
         let (mut i, mut j, mut s) = (0, 0, 0.0);
-        let (na, nb) = (a.len as usize, b.len as usize);
-        while i < na || j < nb {
-            if j == nb || (i < na && a.idx[i] < b.idx[j]) {
-                s += self.term(a.p[i], 0.0);
-                i += 1;
-            } else if i == na || b.idx[j] < a.idx[i] {
-                s += self.term(0.0, b.p[j]);
-                j += 1;
-            } else {
-                s += self.term(a.p[i], b.p[j]);
-                i += 1;
-                j += 1;
-            }
+        while i < na && j < nb {
+            let (x, y) = (a.idx[i], b.idx[j]);
+            // All ones where the key holds the next state, by the sign of the gap: written as
+            // a select, it compiles to a branch that misses about every other entry.
+            let gap = y as i64 - x as i64;
+            let (ma, mb) = (!((gap >> 63) as u32), ((gap - 1) >> 63) as u32);
+            let pa = f32::from_bits(a.p[i].to_bits() & ma);
+            let pb = f32::from_bits(b.p[j].to_bits() & mb);
+            let (ta, tb) = (ma & 1, mb & 1);
+            s += self.term(pa, pb);
+            i += ta as usize;
+            j += tb as usize;
+        }
+        for &p in &a.p[i..na] {
+            s += self.term(p, 0.0);
+        }
+        for &p in &b.p[j..nb] {
+            s += self.term(0.0, p);
         }
         s
     }

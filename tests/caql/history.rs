@@ -20,6 +20,34 @@ fn random_key(rng: &mut Stream, states: u32) -> BeliefKey {
     BeliefKey::from_pairs(pairs)
 }
 
+/// The distance sums its terms in joint-state order, a state one key lacks counting as 0 there:
+/// the same bits as that sum written out, which the search's answers and the runs' bits rest on.
+#[test]
+fn distance_sums_terms_in_state_order() {
+    let mut rng = Stream::new(11, 0);
+    for metric in [Metric::L2, Metric::L1] {
+        for _ in 0..5000 {
+            let (a, b) = (random_key(&mut rng, 24), random_key(&mut rng, 24));
+            let at = |k: &BeliefKey, x: u32| k.entries().find(|e| e.0 == x).map_or(0.0, |e| e.1);
+            let mut states: Vec<u32> = a.entries().chain(b.entries()).map(|e| e.0).collect();
+            states.sort_unstable();
+            states.dedup();
+            let sum = states.iter().fold(0.0f64, |s, &x| {
+                let d = at(&a, x) as f64 - at(&b, x) as f64;
+                s + match metric {
+                    Metric::L2 => d * d,
+                    Metric::L1 => d.abs(),
+                }
+            });
+            assert_eq!(
+                metric.distance(&a, &b).to_bits(),
+                sum.to_bits(),
+                "{a:?} {b:?}"
+            );
+        }
+    }
+}
+
 #[test]
 fn index_answers_equal_a_full_scan() {
     for metric in [Metric::L2, Metric::L1] {
