@@ -93,8 +93,9 @@ pub struct Scratch {
     /// The plays met, in the order they were met.
     pub(super) list: Vec<u32>,
     pub(super) cand: Vec<(f64, u32)>,
-    /// The m plays met of smallest partial bound (`upper_bound`), by their place in `list`.
-    top: Vec<(f64, u32)>,
+    /// The m plays met of smallest partial bound (`upper_bound`): the bound's f32 bits above
+    /// the play's place in `list`.
+    top: Vec<u64>,
     values: Vec<f64>,
     /// Beside `list`: each play met's sums over the states walked, and its norm.
     met: Vec<Met>,
@@ -636,35 +637,26 @@ impl History {
         *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
     }
 
-    /// An upper bound on the m-th nearest distance: the m plays met with the smallest
+    /// An upper bound on the m-th nearest distance: the m plays met with about the smallest
     /// `|q| + |p| - 2 s` so far, measured in full (the query is spread in `dense`); far tighter
     /// than the partial sums while few lists are walked.
     fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
         w.counts.bounds += 1;
-        // The m smallest by value, then by the order met (so ties fall the same way whatever
-        // the selection does): the plays below the m-th smallest of those kept gather in
-        // `top`, cut back to the m smallest each time it holds 4m. Keeping `top` sorted
-        // instead moved it at every play that entered, a few dozen times a call.
+        // Any m plays bound the answer, so the m taken need only be about the smallest: by
+        // the value to f32 precision, then the order met, packed in one integer (non-negative
+        // floats order as their bits), which selects in half the time of a pair of f64 and
+        // index.
         let top = &mut w.top;
         top.clear();
-        let order = |a: &(f64, u32), b: &(f64, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        let mut below = f64::INFINITY;
-        for (i, met) in w.met.iter().enumerate() {
-            let v = qn + met.norm - 2.0 * met.shared;
-            if v < below {
-                top.push((v, i as u32));
-                if top.len() == 4 * m {
-                    top.select_nth_unstable_by(m - 1, order);
-                    top.truncate(m);
-                    below = top[m - 1].0;
-                }
-            }
-        }
+        top.extend(w.met.iter().enumerate().map(|(i, met)| {
+            let v = (qn + met.norm - 2.0 * met.shared).max(0.0) as f32;
+            (v.to_bits() as u64) << 32 | i as u64
+        }));
         if top.len() > m {
-            top.select_nth_unstable_by(m - 1, order);
+            top.select_nth_unstable(m - 1);
             top.truncate(m);
         }
-        let slots = top.iter().map(|&(_, i)| w.list[i as usize]);
+        let slots = top.iter().map(|&k| w.list[k as u32 as usize]);
         slots.clone().for_each(|s| self.prefetch_key(s));
         slots
             .map(|s| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
