@@ -55,6 +55,27 @@ fn bound(best: &[Near], m: usize) -> f64 {
     }
 }
 
+/// Packs each value's f32 bits (of it or 0, if below) above its place into `packed`, with about
+/// the m smallest first (by f32 value, then place): for choosing which m to read first, or
+/// which m bound an answer (any m do), where a pair of f64 and index selects in twice the time.
+fn smallest_first(values: impl Iterator<Item = f64>, m: usize, packed: &mut Vec<u64>) {
+    packed.clear();
+    packed.extend(
+        values
+            .enumerate()
+            .map(|(i, v)| ((v.max(0.0) as f32).to_bits() as u64) << 32 | i as u64),
+    );
+    if packed.len() > m {
+        packed.select_nth_unstable(m - 1);
+    }
+}
+
+/// The place packed by `smallest_first`.
+#[inline]
+fn place_of(packed: u64) -> usize {
+    packed as u32 as usize
+}
+
 /// What the searches made with one `Scratch` did, summed: `caql bench --history` reports them
 /// per query, to show where a search's work goes.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
@@ -93,9 +114,8 @@ pub struct Scratch {
     /// The plays met, in the order they were met.
     pub(super) list: Vec<u32>,
     pub(super) cand: Vec<(f64, u32)>,
-    /// The m plays met of smallest partial bound (`upper_bound`): the bound's f32 bits above
-    /// the play's place in `list`.
-    top: Vec<u64>,
+    /// The selections' values packed with their places (`smallest_first`).
+    packed: Vec<u64>,
     values: Vec<f64>,
     /// Beside `list`: each play met's sums over the states walked, and its norm.
     met: Vec<Met>,
@@ -634,7 +654,13 @@ impl History {
         if w.values.len() < m {
             return f64::INFINITY;
         }
-        *w.values.select_nth_unstable_by(m - 1, f64::total_cmp).1
+        // The largest of any m bounds the answer: of about the m smallest, it is about the
+        // m-th smallest.
+        smallest_first(w.values.iter().copied(), m, &mut w.packed);
+        w.packed[..m]
+            .iter()
+            .map(|&k| w.values[place_of(k)])
+            .fold(0.0, f64::max)
     }
 
     /// An upper bound on the m-th nearest distance: the m plays met with about the smallest
@@ -642,21 +668,11 @@ impl History {
     /// than the partial sums while few lists are walked.
     fn upper_bound(&self, qn: f64, m: usize, w: &mut Scratch) -> f64 {
         w.counts.bounds += 1;
-        // Any m plays bound the answer, so the m taken need only be about the smallest: by
-        // the value to f32 precision, then the order met, packed in one integer (non-negative
-        // floats order as their bits), which selects in half the time of a pair of f64 and
-        // index.
-        let top = &mut w.top;
-        top.clear();
-        top.extend(w.met.iter().enumerate().map(|(i, met)| {
-            let v = (qn + met.norm - 2.0 * met.shared).max(0.0) as f32;
-            (v.to_bits() as u64) << 32 | i as u64
-        }));
-        if top.len() > m {
-            top.select_nth_unstable(m - 1);
-            top.truncate(m);
-        }
-        let slots = top.iter().map(|&k| w.list[k as u32 as usize]);
+        // Any m plays bound the answer, so the m taken need only be about the smallest.
+        let values = w.met.iter().map(|met| qn + met.norm - 2.0 * met.shared);
+        smallest_first(values, m, &mut w.packed);
+        let top = &w.packed[..w.packed.len().min(m)];
+        let slots = top.iter().map(|&k| w.list[place_of(k)]);
         slots.clone().for_each(|s| self.prefetch_key(s));
         slots
             .map(|s| qn + self.norms[s as usize] - 2.0 * self.overlap(&w.dense, s as usize))
