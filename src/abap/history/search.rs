@@ -344,29 +344,36 @@ impl History {
                 Metric::L1 => upper + MARGIN,
             };
             // Bucket b holds probabilities in [b, b + 1) / BUCKETS, widened for the rounding
-            // of `bucket`.
-            let within = |b: usize, reach: f64| {
-                let (from, to) = (b as f64 / BUCKETS as f64, (b + 1) as f64 / BUCKETS as f64);
-                to + 1e-6 >= qx as f64 - reach && from - 1e-6 <= qx as f64 + reach
+            // of `bucket`. The buckets within reach, other than the query's own, that hold
+            // postings, as bits: most are empty, and testing each by a branch missed often.
+            let home = bucket(qx);
+            let around = |reach: f64| {
+                let mut within = 0u16;
+                for b in 0..BUCKETS {
+                    let (from, to) = (b as f64 / BUCKETS as f64, (b + 1) as f64 / BUCKETS as f64);
+                    let near = to + 1e-6 >= qx as f64 - reach && from - 1e-6 <= qx as f64 + reach;
+                    within |= (near as u16) << b;
+                }
+                within & lists.held & !(1 << home)
+            };
+            let buckets = |mut bits: u16| {
+                std::iter::from_fn(move || {
+                    let b = bits.trailing_zeros() as usize;
+                    bits &= bits.wrapping_sub(1);
+                    (b < BUCKETS).then_some(b)
+                })
             };
             // The query's own bucket first: the plays there are the likeliest to be near, and
             // where many postings lie in the buckets around it, the bound they give may leave
             // those unwalked.
-            let home = bucket(qx);
             self.walk(lists.live(home), qx, j == 0, w);
-            let r = reach(upper);
-            let around: usize = (0..BUCKETS)
-                .filter(|&b| b != home && within(b, r))
-                .map(|b| lists.live(b).len())
-                .sum();
-            if around >= REFRESH_AFTER && w.list.len() >= m {
+            let held = around(reach(upper));
+            let postings: usize = buckets(held).map(|b| lists.buckets[b].len()).sum();
+            if postings >= REFRESH_AFTER && w.list.len() >= m {
                 upper = upper.min(self.upper_bound(qn, m, w));
             }
-            let r = reach(upper);
-            for b in 0..BUCKETS {
-                if b != home && within(b, r) {
-                    self.walk(lists.live(b), qx, j == 0, w);
-                }
+            for b in buckets(around(reach(upper))) {
+                self.walk(lists.buckets[b].live(), qx, j == 0, w);
             }
             // The bound costs a pass over the plays met, so it is sought again only once
             // `lacking` has come halfway to it: a query whose nearest plays are far walks all
