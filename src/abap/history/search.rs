@@ -123,6 +123,10 @@ pub struct Scratch {
     pub(super) dense: Vec<f32>,
     /// Plays to measure in full, gathered first so that their keys are fetched together.
     measure: Vec<u32>,
+    /// The plays met whose bound is loose: (the bound, slot).
+    loose: Vec<(f64, u32)>,
+    /// The m smallest values measured of those, increasing.
+    measured: Vec<f64>,
 }
 
 /// The places of `q`'s entries from the most probable down (ties: the lower place first).
@@ -179,6 +183,9 @@ const REFRESH_AFTER: usize = 128;
 /// A lower bound on a play's distance within this fraction of the answer's bound of the
 /// play's known value is taken as the play's value; a looser one is replaced by the exact one.
 const LOOSE: f64 = 0.5;
+
+/// How many loose plays ahead of the one measured have their keys asked for.
+const LOOSE_AHEAD: usize = 8;
 
 /// Lists shorter than this are walked without asking whether the light plays are fewer.
 const LIGHT_AFTER: usize = 64;
@@ -391,7 +398,7 @@ impl History {
         w.counts.walked_all += walked_all as u64;
         w.counts.light_stops += light.is_some() as u64;
         w.cand.clear();
-        w.measure.clear();
+        w.loose.clear();
         // The plays met that the states not walked could still bring within `upper`.
         for (&slot, met) in w.list.iter().zip(&w.met) {
             let Met { shared, held, norm } = *met;
@@ -411,11 +418,12 @@ impl History {
                 {
                     continue;
                 }
+                let bound = known - 2.0 * self.metric.overlap_bound(rest, others);
                 if !self.metric.overlap_below(rest, others, LOOSE * upper) {
-                    w.measure.push(slot);
+                    w.loose.push((bound, slot));
                     continue;
                 }
-                known - 2.0 * self.metric.overlap_bound(rest, others)
+                bound
             } else {
                 known
             };
@@ -423,12 +431,34 @@ impl History {
                 w.cand.push((near, slot));
             }
         }
-        w.counts.loose += w.measure.len() as u64;
-        w.measure.iter().for_each(|&s| self.prefetch_key(s));
-        for &slot in &w.measure {
+        // The loose ones measured in full, the lowest bound first: each value measured is a
+        // play's distance (up to rounding), so the m-th smallest bounds the answer, and a
+        // play whose bound lies beyond it is left unread.
+        smallest_first(w.loose.iter().map(|l| l.0), w.loose.len(), &mut w.packed);
+        w.packed.sort_unstable();
+        w.measured.clear();
+        let read = |k: &u64| self.prefetch_key(w.loose[place_of(*k)].1);
+        w.packed.iter().take(LOOSE_AHEAD).for_each(read);
+        for (i, k) in w.packed.iter().enumerate() {
+            if let Some(ahead) = w.packed.get(i + LOOSE_AHEAD) {
+                read(ahead);
+            }
+            let (lower, slot) = w.loose[place_of(*k)];
+            if lower > upper + MARGIN {
+                continue;
+            }
+            w.counts.loose += 1;
             let near = qn + self.norms[slot as usize] - 2.0 * self.overlap(&w.dense, slot as usize);
             if near <= upper + MARGIN {
                 w.cand.push((near, slot));
+                let at = w.measured.partition_point(|&v| v <= near);
+                if at < m {
+                    w.measured.truncate(m - 1);
+                    w.measured.insert(at, near);
+                    if w.measured.len() == m {
+                        upper = upper.min(w.measured[m - 1]);
+                    }
+                }
             }
         }
         // The light plays not met, measured in full: no other play left unmet can be near.
