@@ -169,16 +169,20 @@ struct Met {
     norm: f64,
 }
 
-/// How many plays per answer the first bound reads (`History::seed_bound`).
-const SEED_PLAYS: usize = 4;
+/// How many plays per answer the first bound reads (`History::seed_bound`). More give a
+/// tighter first bound, but under callgrind on saved MIT crossing and CMU* follow histories
+/// each step up from 1 (2, 4, 8) cost more than it saved later.
+const SEED_PLAYS: usize = 1;
 
 /// About what measuring one play in full costs, in postings walked: the walk stops early
 /// when the light plays left to measure cost less than the lists left to walk.
 const MEASURE_COST: usize = 16;
 
 /// Buckets around the query's own holding fewer postings than this are walked without first
-/// tightening the bound on what the own bucket found.
-const REFRESH_AFTER: usize = 128;
+/// tightening the bound on what the own bucket found: measuring reads m keys scattered over
+/// the history, walking reads lists in order (tried on the saved histories: 48, 128, 256, 512;
+/// the last read the fewest keys and cost least).
+const REFRESH_AFTER: usize = 512;
 
 /// A lower bound on a play's distance within this fraction of the answer's bound of the
 /// play's known value is taken as the play's value; a looser one is replaced by the exact one.
@@ -669,9 +673,9 @@ impl History {
     /// postings of the query's most probable state `x` alone: every state's part of the
     /// overlap is non-negative, so a play with probability `px` there is at most
     /// `|q| + |p| - 2 shared(qx, px)` away, and the m-th smallest of these over any m plays
-    /// bounds the m-th nearest distance. It reads no key, so it can afford more plays: those
-    /// whose probability at x is nearest `qx` (its own bucket first, then outward). Infinite if
-    /// fewer than m plays hold `x`.
+    /// bounds the m-th nearest distance. It reads no key: it takes the plays whose probability
+    /// at x is nearest `qx` (its own bucket first, then outward), `SEED_PLAYS` per answer.
+    /// Infinite if fewer than m plays hold `x`.
     fn seed_bound(&self, x: u32, qx: f32, qn: f64, m: usize, w: &mut Scratch) -> f64 {
         let Some(lists) = self.postings(x) else {
             return f64::INFINITY;
