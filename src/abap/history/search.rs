@@ -125,7 +125,7 @@ pub struct Scratch {
     measure: Vec<u32>,
     /// The plays met whose bound is loose: (the bound, slot).
     loose: Vec<(f64, u32)>,
-    /// The m smallest values measured of those, increasing.
+    /// The m smallest values measured in full (loose plays, then light ones), increasing.
     measured: Vec<f64>,
 }
 
@@ -307,7 +307,8 @@ impl History {
         let mut left = [0usize; KEY_LEN + 1];
         let mut walked_all = true;
         // Set when the walk stops early because the plays not met that could still be near
-        // are few and light: the largest `|p|` such a play can have.
+        // are few and light: `lacking` and `rest` then, which give the largest `|p|` such a
+        // play can have (`light_limit`).
         let mut light = None;
         let mut recheck = upper / 2.0;
         // Whether `at` holds the plays met: the first list meets each play once, so its walk
@@ -329,7 +330,7 @@ impl History {
             if j > 0 && left[j] >= LIGHT_AFTER {
                 let limit = self.light_limit(lacking, rest, upper);
                 if self.light_count(m, limit, &w.at) <= left[j] / MEASURE_COST {
-                    (walked_all, light) = (false, Some(limit));
+                    (walked_all, light) = (false, Some((lacking, rest)));
                     break;
                 }
             }
@@ -455,27 +456,29 @@ impl History {
             let near = qn + self.norms[slot as usize] - 2.0 * self.overlap(&w.dense, slot as usize);
             if near <= upper + MARGIN {
                 w.cand.push((near, slot));
-                let at = w.measured.partition_point(|&v| v <= near);
-                if at < m {
-                    w.measured.truncate(m - 1);
-                    w.measured.insert(at, near);
-                    if w.measured.len() == m {
-                        upper = upper.min(w.measured[m - 1]);
-                    }
+                if Self::keep_measured(&mut w.measured, near, m) {
+                    upper = upper.min(w.measured[m - 1]);
                 }
             }
         }
         // The light plays not met, measured in full: no other play left unmet can be near.
-        if let Some(limit) = light {
+        // Their limit follows the bound, which the loose plays may have tightened since the
+        // walk stopped, and which each light play measured may tighten again: they come
+        // lightest first, so the first beyond the limit ends them.
+        if let Some((lacking, rest)) = light {
             // Plays of one key come in a run (`Apart`): measured once.
             let mut run = (u64::MAX, u64::MAX, 0.0);
             let mixed = self.by_norm().mixed;
+            let mut limit = self.light_limit(lacking, rest, upper);
             w.measure.clear();
             w.measure.extend(Apart::new(self, &w.at, m, limit));
-            w.counts.light += w.measure.len() as u64;
             w.measure.iter().for_each(|&s| self.prefetch_key(s));
             for &slot in &w.measure {
                 let s = slot as usize;
+                if self.norms[s] > limit {
+                    break;
+                }
+                w.counts.light += 1;
                 let (n, h) = (self.norms[s].to_bits(), self.hashes[s]);
                 if (n, h) != (run.0, run.1) || mixed {
                     run = (n, h, qn + self.norms[s] - 2.0 * self.overlap(&w.dense, s));
@@ -483,6 +486,10 @@ impl History {
                 let near = run.2;
                 if near <= upper + MARGIN {
                     w.cand.push((near, slot));
+                    if Self::keep_measured(&mut w.measured, near, m) {
+                        upper = upper.min(w.measured[m - 1]);
+                        limit = self.light_limit(lacking, rest, upper);
+                    }
                 }
             }
         }
@@ -545,6 +552,17 @@ impl History {
             self.offer(dist, slot, m, &mut best);
         }
         best
+    }
+
+    /// Keeps `near` among the m smallest values measured (distinct plays, increasing); whether
+    /// m are held, so that the m-th bounds the answer.
+    fn keep_measured(measured: &mut Vec<f64>, near: f64, m: usize) -> bool {
+        let at = measured.partition_point(|&v| v <= near);
+        if at < m {
+            measured.truncate(m - 1);
+            measured.insert(at, near);
+        }
+        measured.len() == m
     }
 
     /// Spreads `q` over the joint states in `w.dense`, so that a play's overlap with it is one
