@@ -25,15 +25,20 @@ fn random_key(rng: &mut Stream, states: u32) -> BeliefKey {
 #[test]
 fn distance_sums_terms_in_state_order() {
     let mut rng = Stream::new(11, 0);
+    // Fine probabilities, unlike `random_key`'s eighths, whose sums are exact in any order:
+    // these round, so a sum in another order gives other bits.
+    let fine_key = |rng: &mut Stream| {
+        let coarse = random_key(rng, 24);
+        BeliefKey::from_pairs(coarse.entries().map(|(x, _)| (x, rng.uniform() as f32)))
+    };
     for metric in [Metric::L2, Metric::L1] {
         for _ in 0..5000 {
-            let (a, b) = (random_key(&mut rng, 24), random_key(&mut rng, 24));
-            let at = |k: &BeliefKey, x: u32| k.entries().find(|e| e.0 == x).map_or(0.0, |e| e.1);
+            let (a, b) = (fine_key(&mut rng), fine_key(&mut rng));
             let mut states: Vec<u32> = a.entries().chain(b.entries()).map(|e| e.0).collect();
             states.sort_unstable();
             states.dedup();
             let sum = states.iter().fold(0.0f64, |s, &x| {
-                let d = at(&a, x) as f64 - at(&b, x) as f64;
+                let d = a.get(x) as f64 - b.get(x) as f64;
                 s + match metric {
                     Metric::L2 => d * d,
                     Metric::L1 => d.abs(),

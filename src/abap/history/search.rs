@@ -55,22 +55,27 @@ fn bound(best: &[Near], m: usize) -> f64 {
     }
 }
 
-/// Packs each value's f32 bits (of it or 0, if below) above its place into `packed`, with about
-/// the m smallest first (by f32 value, then place): for choosing which m to read first, or
-/// which m bound an answer (any m do), where a pair of f64 and index selects in twice the time.
-fn smallest_first(values: impl Iterator<Item = f64>, m: usize, packed: &mut Vec<u64>) {
+/// Packs each value's f32 bits (of it or 0, if below) above its place into `packed`, so that
+/// the integers order as the values to f32 precision, then by place: where the order only
+/// decides what is read first, a pair of f64 and index sorts and selects in twice the time.
+fn pack(values: impl Iterator<Item = f64>, packed: &mut Vec<u64>) {
     packed.clear();
     packed.extend(
         values
             .enumerate()
             .map(|(i, v)| ((v.max(0.0) as f32).to_bits() as u64) << 32 | i as u64),
     );
+}
+
+/// `pack`, with about the m smallest first: for choosing which m bound an answer (any m do).
+fn smallest_first(values: impl Iterator<Item = f64>, m: usize, packed: &mut Vec<u64>) {
+    pack(values, packed);
     if packed.len() > m {
         packed.select_nth_unstable(m - 1);
     }
 }
 
-/// The place packed by `smallest_first`.
+/// The place packed by `pack`.
 #[inline]
 fn place_of(packed: u64) -> usize {
     packed as u32 as usize
@@ -114,7 +119,7 @@ pub struct Scratch {
     /// The plays met, in the order they were met.
     pub(super) list: Vec<u32>,
     pub(super) cand: Vec<(f64, u32)>,
-    /// The selections' values packed with their places (`smallest_first`).
+    /// The selections' values packed with their places (`pack`).
     packed: Vec<u64>,
     values: Vec<f64>,
     /// Beside `list`: each play met's sums over the states walked, and its norm.
@@ -439,7 +444,7 @@ impl History {
         // The loose ones measured in full, the lowest bound first: each value measured is a
         // play's distance (up to rounding), so the m-th smallest bounds the answer, and a
         // play whose bound lies beyond it is left unread.
-        smallest_first(w.loose.iter().map(|l| l.0), w.loose.len(), &mut w.packed);
+        pack(w.loose.iter().map(|l| l.0), &mut w.packed);
         w.packed.sort_unstable();
         w.measured.clear();
         let read = |k: &u64| self.prefetch_key(w.loose[place_of(*k)].1);
