@@ -85,25 +85,30 @@ pub fn search_rates(run: &Path, envs: &[usize], seconds: f64) -> Result<Vec<Valu
                 .sum()
         });
         let agreement = agreement(history, &queries, m);
-        // The newest plays entering the history as training pushes them (one at a time, the
-        // oldest evicted once full, the norm order merged at the end): serial in training,
-        // beside the filter. Pushed once before the clock starts, so that the lists have
-        // grown as they have in training.
-        let mut h = before.clone();
+        // The newest plays entering the history as training pushes them: into a full history
+        // that evicts its oldest play for each, with keys it has not held, the norm order
+        // merged at the end (serial in training, beside the filter). The saved history holds
+        // at most its capacity, so the one before them is full at `cut` plays. Each round
+        // builds it anew, off the clock and by pushes, so that its lists have grown as in
+        // training. (Pushing the same plays again instead finds each key's twin, whose check in
+        // the norm order cost ten times what it costs in training.)
         let newest = &plays[cut..];
-        let push_step = |h: &mut History| {
+        let full = || {
+            let mut h = History::new(cut, history.metric());
+            plays[..cut].iter().for_each(|p| h.push(*p));
+            h.settle();
+            h
+        };
+        let (start, mut spent, mut pushed) = (Instant::now(), 0.0, 0usize);
+        while pushed == 0 || start.elapsed().as_secs_f64() < seconds {
+            let mut h = full();
+            let clock = Instant::now();
             newest.iter().for_each(|p| h.push(*p));
             h.settle();
-        };
-        push_step(&mut h);
-        let start = Instant::now();
-        let mut pushed = 0usize;
-        while pushed == 0 || start.elapsed().as_secs_f64() < seconds {
-            push_step(&mut h);
+            spent += clock.elapsed().as_secs_f64();
             pushed += newest.len();
+            std::hint::black_box(h.len());
         }
-        let spent = start.elapsed().as_secs_f64();
-        std::hint::black_box(h.len());
         rows.push(json!({
             "inserts_per_s": pushed as f64 / spent.max(1e-12),
             "plays": history.len(),
