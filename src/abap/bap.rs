@@ -16,12 +16,28 @@ impl JointSpace {
     pub fn size(&self) -> usize {
         self.own.pow(self.agents as u32)
     }
+    /// What agent `i`'s part is multiplied by in a joint action. The rules take parts
+    /// dozens of times a decision, and navigation's four actions make it a shift, which
+    /// spares the divisions.
+    #[inline]
+    fn place(&self, i: usize) -> usize {
+        if self.own.is_power_of_two() {
+            1 << (self.own.trailing_zeros() as usize * i)
+        } else {
+            self.own.pow(i as u32)
+        }
+    }
+    #[inline]
     pub fn part(&self, u: u32, i: usize) -> usize {
+        if self.own.is_power_of_two() {
+            return (u as usize >> (self.own.trailing_zeros() as usize * i)) & (self.own - 1);
+        }
         (u as usize / self.own.pow(i as u32)) % self.own
     }
     /// `u` with agent `i`'s part replaced by `a`.
+    #[inline]
     pub fn with_part(&self, u: u32, i: usize, a: usize) -> u32 {
-        let place = self.own.pow(i as u32);
+        let place = self.place(i);
         (u as usize - self.part(u, i) * place + a * place) as u32
     }
     /// Whether D (its members, sorted) holds two joint actions whose parts do not combine: some

@@ -367,3 +367,33 @@ fn a_few_draws_are_the_whole_shuffles_draws() {
         }
     }
 }
+
+/// A joint action's parts by shifts (a power-of-two number of own actions) and by divisions
+/// (any other) are its digits in base `own`, agent 0 the lowest.
+#[test]
+fn parts_are_the_digits_of_the_joint_action_in_base_own() {
+    for (agents, own) in [(2, 4), (3, 4), (2, 3), (3, 5), (2, 2), (1, 8)] {
+        let space = JointSpace { agents, own };
+        for u in 0..space.size() as u32 {
+            let mut digits = Vec::new();
+            let mut rest = u as usize;
+            for _ in 0..agents {
+                digits.push(rest % own);
+                rest /= own;
+            }
+            for (i, &d) in digits.iter().enumerate() {
+                assert_eq!(space.part(u, i), d, "own {own}, u {u}, agent {i}");
+                for a in 0..own {
+                    let mut want = digits.clone();
+                    want[i] = a;
+                    let w = want.iter().rev().fold(0, |x, &p| x * own + p) as u32;
+                    assert_eq!(
+                        space.with_part(u, i, a),
+                        w,
+                        "own {own}, u {u}, agent {i}, a {a}"
+                    );
+                }
+            }
+        }
+    }
+}
