@@ -196,7 +196,7 @@ pub fn sample(m: usize, k: usize, rng: &mut Stream) -> Sampled {
 /// Best response in the virtual game to the sampled profiles, ties uniformly at random; also
 /// whether no sample could be completed into D (the uninformed case).
 fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> (usize, bool) {
-    const ON_STACK: usize = 64;
+    const ON_STACK: usize = 16;
     let mut stack = [0usize; ON_STACK];
     let mut heap = Vec::new();
     let score = if d.space.own <= ON_STACK {

@@ -20,16 +20,24 @@ pub struct Shared<'a> {
 
 /// Boltzmann over `Q_i(a_i) = max_{a_-i} Q(a_i, a_-i)` at temperature `tau`.
 fn boltzmann(s: &Shared, agent: usize, tau: f64, rng: &mut Stream) -> usize {
-    let mut qi = vec![f64::NEG_INFINITY; s.space.own];
+    // On the stack for the usual few own actions: exploring robots draw this every step.
+    const ON_STACK: usize = 16;
+    let mut stack = [f64::NEG_INFINITY; ON_STACK];
+    let mut heap = Vec::new();
+    let w = if s.space.own <= ON_STACK {
+        &mut stack[..s.space.own]
+    } else {
+        heap.resize(s.space.own, f64::NEG_INFINITY);
+        &mut heap[..]
+    };
     for (u, &v) in s.q.iter().enumerate() {
         let a = s.space.part(u as u32, agent);
-        qi[a] = qi[a].max(v as f64);
+        w[a] = w[a].max(v as f64);
     }
-    let top = qi.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let w: Vec<f64> = qi
-        .iter()
-        .map(|&v| ((v - top) / tau.max(1e-12)).exp())
-        .collect();
+    let top = w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    for x in w.iter_mut() {
+        *x = ((*x - top) / tau.max(1e-12)).exp();
+    }
     let total: f64 = w.iter().sum();
     let mut r = rng.uniform() * total;
     for (a, &x) in w.iter().enumerate() {
