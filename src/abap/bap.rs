@@ -300,9 +300,9 @@ pub fn bap_branch(d: &Decision, rng: &mut Stream) -> (usize, Branch) {
     let same_others = sampled
         .iter()
         .all(|&s| d.space.others(d.plays[s].0, d.agent) == first);
+    // The joint actions whose others' profile is `first` are its completions by an own part.
     let fits_d = same_others
-        && (0..d.space.size() as u32)
-            .any(|u| d.in_d[u as usize] && d.space.others(u, d.agent) == first);
+        && (0..d.space.own).any(|a| d.in_d[d.space.with_part(first, d.agent, a) as usize]);
     let recent_in_d = sampled
         .iter()
         .filter(|&&s| d.in_d[d.plays[s].0 as usize])
