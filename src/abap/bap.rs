@@ -16,23 +16,27 @@ impl JointSpace {
     pub fn size(&self) -> usize {
         self.own.pow(self.agents as u32)
     }
-    /// What agent `i`'s part is multiplied by in a joint action. The rules take parts
-    /// dozens of times a decision, and navigation's four actions make it a shift, which
+    /// Where agent `i`'s part starts in a joint action's bits, if the own actions are a power
+    /// of two (navigation's four): the rules take parts dozens of times a decision, and a shift
     /// spares the divisions.
     #[inline]
+    fn shift(&self, i: usize) -> Option<usize> {
+        self.own
+            .is_power_of_two()
+            .then(|| self.own.trailing_zeros() as usize * i)
+    }
+    /// What agent `i`'s part is multiplied by in a joint action.
+    #[inline]
     fn place(&self, i: usize) -> usize {
-        if self.own.is_power_of_two() {
-            1 << (self.own.trailing_zeros() as usize * i)
-        } else {
-            self.own.pow(i as u32)
-        }
+        self.shift(i)
+            .map_or_else(|| self.own.pow(i as u32), |s| 1 << s)
     }
     #[inline]
     pub fn part(&self, u: u32, i: usize) -> usize {
-        if self.own.is_power_of_two() {
-            return (u as usize >> (self.own.trailing_zeros() as usize * i)) & (self.own - 1);
+        match self.shift(i) {
+            Some(s) => (u as usize >> s) & (self.own - 1),
+            None => (u as usize / self.place(i)) % self.own,
         }
-        (u as usize / self.own.pow(i as u32)) % self.own
     }
     /// `u` with agent `i`'s part replaced by `a`.
     #[inline]
