@@ -19,4 +19,5 @@ pub mod prefetch;
 pub mod rng;
 pub mod runs;
 pub mod scenario;
+pub mod scratch;
 pub mod trace;

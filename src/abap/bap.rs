@@ -201,14 +201,8 @@ pub fn sample(m: usize, k: usize, rng: &mut Stream) -> Sampled {
 /// whether no sample could be completed into D (the uninformed case).
 fn best_response(d: &Decision, sampled: &[usize], rng: &mut Stream) -> (usize, bool) {
     const ON_STACK: usize = 16;
-    let mut stack = [0usize; ON_STACK];
-    let mut heap = Vec::new();
-    let score = if d.space.own <= ON_STACK {
-        &mut stack[..d.space.own]
-    } else {
-        heap.resize(d.space.own, 0);
-        &mut heap[..]
-    };
+    let (mut stack, mut heap) = ([0usize; ON_STACK], Vec::new());
+    let score = crate::scratch::stack_or_heap(&mut stack, &mut heap, d.space.own, 0);
     for &s in sampled {
         let u = d.plays[s].0;
         for (a, sc) in score.iter_mut().enumerate() {

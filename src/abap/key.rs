@@ -61,14 +61,8 @@ impl BeliefKey {
             return k;
         }
         let rank = |i: usize| rank(p[i], idx[i]);
-        let mut stack = [0u64; ON_STACK];
-        let mut heap = Vec::new();
-        let ranks = if n <= ON_STACK {
-            &mut stack[..n]
-        } else {
-            heap.resize(n, 0);
-            &mut heap[..]
-        };
+        let (mut stack, mut heap) = ([0u64; ON_STACK], Vec::new());
+        let ranks = crate::scratch::stack_or_heap(&mut stack, &mut heap, n, 0);
         for (i, r) in ranks.iter_mut().enumerate() {
             *r = rank(i);
         }

@@ -22,14 +22,8 @@ pub struct Shared<'a> {
 fn boltzmann(s: &Shared, agent: usize, tau: f64, rng: &mut Stream) -> usize {
     // On the stack for the usual few own actions: exploring robots draw this every step.
     const ON_STACK: usize = 16;
-    let mut stack = [f64::NEG_INFINITY; ON_STACK];
-    let mut heap = Vec::new();
-    let w = if s.space.own <= ON_STACK {
-        &mut stack[..s.space.own]
-    } else {
-        heap.resize(s.space.own, f64::NEG_INFINITY);
-        &mut heap[..]
-    };
+    let (mut stack, mut heap) = ([f64::NEG_INFINITY; ON_STACK], Vec::new());
+    let w = crate::scratch::stack_or_heap(&mut stack, &mut heap, s.space.own, f64::NEG_INFINITY);
     for (u, &v) in s.q.iter().enumerate() {
         let a = s.space.part(u as u32, agent);
         w[a] = w[a].max(v as f64);
