@@ -235,6 +235,10 @@ pub struct LearnConfig {
     pub episode_limit: u64,
     /// Transitions between checkpoints (0: only on Ctrl-C).
     pub checkpoint_every: u64,
+    /// Whether the initial belief has its own row of Q-values beside theta (docs/model.md,
+    /// "The first move"; `learn::initial_row`). Off: the paper's linear model alone.
+    #[serde(default)]
+    pub initial_row: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -373,6 +377,7 @@ impl Default for Config {
                 log_every: 10_000,
                 checkpoint_every: 200_000,
                 episode_limit: 1000,
+                initial_row: false,
             },
             abap: AbapConfig {
                 m: 12,
@@ -555,6 +560,14 @@ impl Config {
         }
         if l.log_every == 0 {
             return bad("learn.log_every", "must be at least 1".into());
+        }
+        if l.initial_row && l.form == Form::SoftAggregation {
+            return Err((
+                vec!["learn.initial_row", "learn.form"],
+                "needs learn.form = \"semi-gradient\": under soft aggregation the row and theta \
+                 would each move to the target, and their sum twice as far"
+                    .into(),
+            ));
         }
         if self.abap.history == 0 || self.abap.history > MAX_CAPACITY {
             return bad(

@@ -71,6 +71,7 @@ pub fn header_of(
         plays: history.len(),
         resume,
         visits: false,
+        initial_row: false,
     }
 }
 

@@ -38,6 +38,10 @@ pub struct Header {
     /// mid-run checkpoint of such a run holds them.
     #[serde(default)]
     pub visits: bool,
+    /// Whether theta (and the counts) hold one more row, the initial belief's own
+    /// (`learn.initial_row`), after the J x U table.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub initial_row: bool,
 }
 
 /// What a parameter file holds.
@@ -65,6 +69,7 @@ pub fn encode(
 ) -> Vec<u8> {
     let header = Header {
         visits: visits.is_some(),
+        initial_row: theta.len() == (header.joint_states + 1) * header.joint_actions,
         ..header.clone()
     };
     let json = serde_json::to_vec(&header).expect("header serialises");
@@ -195,7 +200,8 @@ pub fn decode(bytes: &[u8], origin: &Path) -> Result<Saved> {
         serde_json::from_slice(json).map_err(|e| bad(format!("bad header: {e}")))?;
     let n_theta = header
         .joint_states
-        .checked_mul(header.joint_actions)
+        .checked_add(header.initial_row as usize)
+        .and_then(|rows| rows.checked_mul(header.joint_actions))
         .ok_or_else(|| bad("header sizes overflow".into()))?;
     let tables = if header.visits { 2 } else { 1 };
     let need = n_theta

@@ -1,6 +1,7 @@
 //! The paper's evaluation protocol: exploration off, independent trials from the start
 //! configuration and the initial belief, under one method's rule on a learnt theta.
 
+use super::initial_row::InitialRow;
 use super::run::Envs;
 use crate::abap::history::History;
 use crate::backend::device::Device;
@@ -137,8 +138,14 @@ pub fn evaluate_watched(
     while first < ev.trials {
         let b = ev.batch.min(ev.trials - first);
         let mut backend = device.backend(game, b)?;
-        backend.set_theta(theta);
+        // A theta learnt with `learn.initial_row` carries the initial belief's row after it.
+        let (table, row) = InitialRow::split(theta, game.joint_states, game.joint_actions);
+        backend.set_theta(table);
         let mut envs = Envs::new(game.clone(), backend, ev.seed, first);
+        envs.initial_row = row.map(|r| InitialRow {
+            theta: r.to_vec(),
+            visits: vec![0.0; r.len()],
+        });
         let mut done = vec![false; b];
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];

@@ -4,6 +4,7 @@
 pub mod decide;
 pub mod eval;
 pub mod init;
+pub mod initial_row;
 pub mod phases;
 pub mod policy;
 pub mod run;

@@ -2,6 +2,7 @@
 //! backend and (when learning) the summed approximate Q-learning update of docs/model.md, "Learning".
 
 use super::decide::{Decider, choose_in_turn};
+use super::initial_row::InitialRow;
 use super::phases::{Clock, Phases};
 use super::policy::Why;
 use crate::abap::bap::{self, JointSpace};
@@ -81,6 +82,8 @@ pub struct Envs {
     /// Why each robot of each environment took its last action (filled while `record`).
     pub why: Vec<[Why; MAX_ROBOTS]>,
     pub record: bool,
+    /// The initial belief's own Q-row, where `learn.initial_row` asks for it.
+    pub initial_row: Option<InitialRow>,
 }
 
 impl Envs {
@@ -128,6 +131,7 @@ impl Envs {
             collided: vec![false; e],
             why: Vec::new(),
             record: false,
+            initial_row: None,
             game,
             backend,
         }
@@ -332,6 +336,11 @@ impl Envs {
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }
+        // An environment whose episode has not made a step is at the initial belief.
+        let at_start = |e: usize| !done[e] && steps[e] == 0;
+        if let Some(row) = &self.initial_row {
+            row.add_to(&mut self.q, &mut self.mask, delta, at_start);
+        }
         // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
         // rules draw from it or the update spreads it.
         finite(&self.q, na, done, t, "Q-value")?;
@@ -515,6 +524,10 @@ impl Envs {
                 Form::SemiGradient => UpdateForm::SemiGradient,
                 Form::SoftAggregation => UpdateForm::SoftAggregation,
             };
+            if let Some(row) = &mut self.initial_row {
+                let steps = &self.episode_steps;
+                row.learn(step, &self.actions, coeff, |e| !done[e] && steps[e] == 0);
+            }
             self.backend.learn(form, step, &self.actions, coeff, target);
         }
         clock.lap(&mut self.phases.wall.learn, &mut self.phases.cpu.learn);

@@ -1,5 +1,6 @@
 //! Learning runs, the paper's evaluation protocol, and the QMDP planning reference.
 
+use super::initial_row::InitialRow;
 use super::run::Envs;
 use crate::abap::history::History;
 use crate::backend::device::Device;
@@ -49,8 +50,12 @@ impl<'a> Trainer<'a> {
         if let Some(theta) = theta {
             backend.set_theta(theta);
         }
+        let mut envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
+        if cfg.learn.initial_row {
+            envs.initial_row = Some(InitialRow::new(game.joint_actions));
+        }
         Ok(Trainer {
-            envs: Envs::new(game.clone(), backend, cfg.learn.seed, 0),
+            envs,
             history: History::new(cfg.history_capacity(), cfg.abap.metric),
             totals: Totals {
                 t: 0,
@@ -109,9 +114,34 @@ impl<'a> Trainer<'a> {
                 format!("its saved state does not fit {e} environments of this game"),
             ));
         }
-        let mut tr = Trainer::start(cfg, game, device, Some(theta))?;
+        let (j, na) = (game.joint_states, game.joint_actions);
+        let (table, row) = InitialRow::split(theta, j, na);
+        if row.is_some() != cfg.learn.initial_row {
+            return Err(crate::error::Error::invalid(
+                "checkpoint",
+                format!(
+                    "{} the initial belief's own row, which learn.initial_row = {} {}; set it as the \
+                     run was started",
+                    if row.is_some() { "holds" } else { "holds no" },
+                    cfg.learn.initial_row,
+                    if row.is_some() {
+                        "does not expect"
+                    } else {
+                        "needs"
+                    },
+                ),
+            ));
+        }
+        let mut tr = Trainer::start(cfg, game, device, Some(table))?;
         if let (true, Some(v)) = (counted, visits) {
-            tr.envs.backend.set_visits(v);
+            let (v_table, v_row) = InitialRow::split(v, j, na);
+            tr.envs.backend.set_visits(v_table);
+            if let (Some(r), Some(n)) = (tr.envs.initial_row.as_mut(), v_row) {
+                r.visits = n.to_vec();
+            }
+        }
+        if let (Some(r), Some(t)) = (tr.envs.initial_row.as_mut(), row) {
+            r.theta = t.to_vec();
         }
         tr.envs.backend.load_beliefs(&snap.beliefs);
         tr.envs.states = snap.states;
@@ -194,9 +224,13 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
-    /// theta as it stands (between steps).
+    /// theta as it stands (between steps), with the initial row after it if there is one.
     pub fn theta(&mut self) -> Vec<f32> {
-        self.envs.backend.theta()
+        let mut theta = self.envs.backend.theta();
+        if let Some(r) = &self.envs.initial_row {
+            theta.extend_from_slice(&r.theta);
+        }
+        theta
     }
 
     /// theta, the visit counts (when the step size counts visits) and the saved state, between
@@ -217,14 +251,20 @@ impl<'a> Trainer<'a> {
             beliefs: self.envs.backend.save_beliefs(),
             episode_steps: self.envs.episode_steps.clone(),
         };
-        let visits = (self.cfg.learn.alpha_by == crate::config::AlphaBy::Visits)
-            .then(|| self.envs.backend.visits());
-        (self.envs.backend.theta(), visits, snap)
+        let row = self.envs.initial_row.clone();
+        let visits = (self.cfg.learn.alpha_by == crate::config::AlphaBy::Visits).then(|| {
+            let mut v = self.envs.backend.visits();
+            if let Some(r) = &row {
+                v.extend_from_slice(&r.visits);
+            }
+            v
+        });
+        (self.theta(), visits, snap)
     }
 
     /// Fails on a device fault met while reading the results back.
     pub fn finish(mut self) -> Result<Trained> {
-        let theta = self.envs.backend.theta();
+        let theta = self.theta();
         if let Some(msg) = self.envs.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }

@@ -29,6 +29,16 @@ fn errors_name_the_file_or_the_override_that_gave_the_value() {
             .to_string();
         assert!(e.starts_with(key), "{set}: {e}");
     }
+    // The initial row is a semi-gradient feature: under soft aggregation it is refused, with
+    // the key that asked for it.
+    let e = Config::from_text(
+        Some("[learn]\nform = \"soft-aggregation\"\n"),
+        "c.toml",
+        &["learn.initial_row=true".into()],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.starts_with("--set learn.initial_row:"), "{e}");
     let e = Config::from_text(Some("[game]\nrobots = 0\n"), "c.toml", &[])
         .unwrap_err()
         .to_string();

@@ -257,6 +257,7 @@ fn checkpoint_round_trip_and_corruption() {
         plays: t.history.len(),
         resume: None,
         visits: false,
+        initial_row: false,
     };
     let counts: Vec<f32> = (0..t.theta.len()).map(|k| k as f32 * 0.5).collect();
     for visits in [None, Some(&counts[..])] {
@@ -592,4 +593,56 @@ fn the_cpu_summed_update_is_one_pass_bit_for_bit() {
             }
         }
     }
+}
+
+#[test]
+fn the_initial_row_keeps_the_first_move_from_colliding() {
+    // ISR* follow starts B right behind A. With a wide virtual game (delta0 = 1), the initial
+    // belief's Q-values, which learn at alpha |b0|^2, leave joint actions that move B into A in
+    // D_t; the row learns them at the full step size and drops them.
+    let g = game_on(scenario::load_map("isr-follow").unwrap(), 2, CAMERA);
+    let run = |row: bool| {
+        let mut c = Config::default();
+        c.game.scenario = "isr-follow".into();
+        c.learn.envs = 64;
+        c.learn.transitions = 50_000;
+        c.learn.log_every = 10_000;
+        c.learn.delta0 = 1.0;
+        c.learn.initial_row = row;
+        c.eval.trials = 500;
+        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        let na = g.joint_actions;
+        assert_eq!(t.theta.len(), (g.joint_states + row as usize) * na);
+        let s = caql::learn::eval::evaluate(
+            &c,
+            &g,
+            &Method::Caql.into(),
+            &t.theta,
+            &t.history,
+            t.transitions,
+            &Device::Cpu,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        (s.first_step_collisions, t)
+    };
+    let (without, _) = run(false);
+    assert!(
+        without > 0.1,
+        "the paper's model collides first in {without} of trials"
+    );
+    let (with, t) = run(true);
+    assert!(with < 0.02, "with the row {with} of trials collide first");
+    // The row itself has learnt that moving B into A costs.
+    let start = g.decode(g.start_state());
+    let row = &t.theta[g.joint_states * g.joint_actions..];
+    let worst_safe = (0..g.joint_actions)
+        .filter(|&u| !g.collides(&start, u))
+        .map(|u| row[u])
+        .fold(f32::INFINITY, f32::min);
+    let best_colliding = (0..g.joint_actions)
+        .filter(|&u| g.collides(&start, u))
+        .map(|u| row[u])
+        .fold(f32::NEG_INFINITY, f32::max);
+    assert!(best_colliding < worst_safe, "row {row:?}");
 }

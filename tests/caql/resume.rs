@@ -25,15 +25,18 @@ fn a_resumed_run_ends_bit_identical() {
     let g = game(2, CAMERA);
     // The last case resets so many environments a step that the CPU update shares the counts
     // of the entries only initial beliefs reach, and the checkpoints land while it does.
-    for (method, alpha_by, envs) in [
-        (Method::Caql, AlphaBy::Visits, 5),
-        (Method::Caql, AlphaBy::Transitions, 5),
-        (Method::NoCoord, AlphaBy::Visits, 5),
-        (Method::Caql, AlphaBy::Visits, 200),
+    // The initial belief's own row goes through the checkpoint with theta and the counts.
+    for (method, alpha_by, envs, row) in [
+        (Method::Caql, AlphaBy::Visits, 5, false),
+        (Method::Caql, AlphaBy::Transitions, 5, false),
+        (Method::NoCoord, AlphaBy::Visits, 5, false),
+        (Method::Caql, AlphaBy::Visits, 200, false),
+        (Method::Caql, AlphaBy::Visits, 200, true),
     ] {
         let mut c = Config::default();
         c.learn.method = method;
         c.learn.alpha_by = alpha_by;
+        c.learn.initial_row = row;
         c.learn.transitions = 3000;
         c.learn.envs = envs;
         if envs > 5 {
@@ -59,6 +62,7 @@ fn a_resumed_run_ends_bit_identical() {
                 plays: first.history.len(),
                 resume: Some(snap),
                 visits: false,
+                initial_row: false,
             };
             let bytes =
                 caql::checkpoint::encode(&header, &theta, visits.as_deref(), &first.history);
@@ -79,6 +83,24 @@ fn a_resumed_run_ends_bit_identical() {
                 .expect("no counts, no resume")
                 .to_string();
                 assert!(e.contains("learn.alpha_by"), "{e}");
+            }
+            if row {
+                // A run started with the row goes on with it, or not at all.
+                let mut without = c.clone();
+                without.learn.initial_row = false;
+                let e = Trainer::resume(
+                    &without,
+                    &g,
+                    &Device::Cpu,
+                    &saved.theta,
+                    saved.visits.as_deref(),
+                    saved.history.clone(),
+                    saved.header.resume.clone().unwrap(),
+                )
+                .err()
+                .expect("a row the config does not expect")
+                .to_string();
+                assert!(e.contains("learn.initial_row"), "{e}");
             }
             let mut second = Trainer::resume(
                 &c,
@@ -400,6 +422,7 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
         plays: tr.history.len(),
         resume: Some(snap.clone()),
         visits: false,
+        initial_row: false,
     };
     let decode =
         |h: &caql::checkpoint::Header, theta: &[f32], v: Option<&[f32]>, hist: &History| {
