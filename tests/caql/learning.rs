@@ -72,20 +72,8 @@ fn same_seed_same_result_whatever_the_threads_with(search: caql::config::Search)
 fn every_method_trains_and_evaluates() {
     let g = game(2, CAMERA);
     for m in Method::ALL {
-        let c = cfg(m);
-        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+        let (t, s) = train_and_evaluate(&cfg(m), &g);
         assert!(t.theta.iter().all(|v| v.is_finite()));
-        let s = caql::learn::eval::evaluate(
-            &c,
-            &g,
-            &m.into(),
-            &t.theta,
-            &t.history,
-            t.transitions,
-            &Device::Cpu,
-            &mut |_, _| {},
-        )
-        .unwrap();
         assert_eq!(s.trials, 20);
         assert!(s.mean_return.is_finite() && (0.0..=1.0).contains(&s.success));
     }
@@ -353,6 +341,26 @@ fn a_huge_step_size_no_longer_diverges() {
 /// On the smallest shipped map (its follow set), learning with thousands of environments keeps
 /// up with learning with a few, for the same transitions. Summing E updates from one theta
 /// overshot and broke down here (return about -116 at E = 2048 against 9.7 at E = 8).
+/// A run of `c`, then the protocol's evaluation of what it learnt, by its method's rule.
+fn train_and_evaluate(
+    c: &Config,
+    g: &Arc<TeamGame>,
+) -> (train::Trained, caql::learn::eval::EvalStats) {
+    let t = train::train(c, g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    let s = caql::learn::eval::evaluate(
+        c,
+        g,
+        &c.learn.method.into(),
+        &t.theta,
+        &t.history,
+        t.transitions,
+        &Device::Cpu,
+        &mut |_, _| {},
+    )
+    .unwrap();
+    (t, s)
+}
+
 #[test]
 fn learning_at_large_e_keeps_up_with_small_e() {
     let g = game_on(scenario::load_map("isr-follow").unwrap(), 2, CAMERA);
@@ -364,18 +372,7 @@ fn learning_at_large_e_keeps_up_with_small_e() {
         c.learn.transitions = 200_000;
         c.learn.log_every = 50_000;
         c.eval.trials = 300;
-        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
-        let s = caql::learn::eval::evaluate(
-            &c,
-            &g,
-            &Method::Caql.into(),
-            &t.theta,
-            &t.history,
-            t.transitions,
-            &Device::Cpu,
-            &mut |_, _| {},
-        )
-        .unwrap();
+        let (_, s) = train_and_evaluate(&c, &g);
         (s.mean_return, s.success)
     };
     use caql::config::Search::{Approximate, Exact};
@@ -610,20 +607,11 @@ fn the_initial_row_keeps_the_first_move_from_colliding() {
         c.learn.delta0 = 1.0;
         c.learn.initial_row = row;
         c.eval.trials = 500;
-        let t = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
-        let na = g.joint_actions;
-        assert_eq!(t.theta.len(), (g.joint_states + row as usize) * na);
-        let s = caql::learn::eval::evaluate(
-            &c,
-            &g,
-            &Method::Caql.into(),
-            &t.theta,
-            &t.history,
-            t.transitions,
-            &Device::Cpu,
-            &mut |_, _| {},
-        )
-        .unwrap();
+        let (t, s) = train_and_evaluate(&c, &g);
+        assert_eq!(
+            t.theta.len(),
+            (g.joint_states + row as usize) * g.joint_actions
+        );
         (s.first_step_collisions, t)
     };
     let (without, _) = run(false);
