@@ -243,7 +243,9 @@ impl TrainStep {
         if let Some(theta) = caql::learn::init::initial_theta(&cfg.learn, game) {
             backend.set_theta(&theta);
         }
-        let envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
+        let mut envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
+        envs.initial_row =
+            caql::learn::initial_row::InitialRow::for_run(&cfg.learn, game.joint_actions);
         let history = History::new(cfg.history_capacity(), cfg.abap.metric);
         let mut me = TrainStep {
             team: Team::All(method),

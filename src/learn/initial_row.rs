@@ -28,6 +28,11 @@ impl InitialRow {
         }
     }
 
+    /// The row a run of `learn` starts with: zeros where `learn.initial_row` asks for one.
+    pub fn for_run(learn: &crate::config::LearnConfig, joint_actions: usize) -> Option<InitialRow> {
+        learn.initial_row.then(|| InitialRow::new(joint_actions))
+    }
+
     /// A learnt theta's rows split into the backend's (J x U) and the initial row, if it holds
     /// one more row (its last): `theta` is then J x U + U long.
     pub fn split(
@@ -95,5 +100,31 @@ impl InitialRow {
                 *t += s / w.max(1.0);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_row_moves_as_an_entry_of_theta_does() {
+        let mut r = InitialRow::new(3);
+        let step = StepSize::Schedule { alpha: 0.5 };
+        // Two environments at the start play joint action 1 (weights sum to 1: a plain sum),
+        // one plays 2, one is elsewhere.
+        let at_start = |e: usize| e != 3;
+        r.learn(step, &[1, 1, 2, 0], &[1.0, 3.0, -4.0, 100.0], at_start);
+        assert_eq!(r.theta, vec![0.0, 2.0, -2.0]);
+        assert_eq!(r.visits, vec![0.0, 2.0, 1.0]);
+        // Four at once on one entry: weights sum to 2, so it moves by their mean error.
+        r.learn(step, &[0; 4], &[1.0, 2.0, 3.0, 6.0], |_| true);
+        assert_eq!(r.theta[0], 3.0);
+        // At the start only: the row adds to the Q-values and D_t is made from the sum.
+        let mut q = vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut mask = vec![0u32; 2];
+        r.add_to(&mut q, &mut mask, 0.1, |e| e == 0);
+        assert_eq!(q, vec![3.0, 2.0, -2.0, 0.0, 0.0, 0.0]);
+        assert_eq!(mask, vec![0b001, 0]);
     }
 }

@@ -51,9 +51,7 @@ impl<'a> Trainer<'a> {
             backend.set_theta(theta);
         }
         let mut envs = Envs::new(game.clone(), backend, cfg.learn.seed, 0);
-        if cfg.learn.initial_row {
-            envs.initial_row = Some(InitialRow::new(game.joint_actions));
-        }
+        envs.initial_row = InitialRow::for_run(&cfg.learn, game.joint_actions);
         Ok(Trainer {
             envs,
             history: History::new(cfg.history_capacity(), cfg.abap.metric),
