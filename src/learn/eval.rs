@@ -135,17 +135,18 @@ pub fn evaluate_watched(
     let (mut first_collisions, mut stalled, mut conflicts) = (0u64, 0u64, 0u64);
     let mut first = 0;
     let mut clock = learnt_t;
+    // A theta learnt with `learn.initial_row` carries the initial belief's row after it.
+    let (table, row) = InitialRow::split(theta, game.joint_states, game.joint_actions);
+    let row = row.map(|r| InitialRow {
+        theta: r.to_vec(),
+        visits: vec![0.0; r.len()],
+    });
     while first < ev.trials {
         let b = ev.batch.min(ev.trials - first);
         let mut backend = device.backend(game, b)?;
-        // A theta learnt with `learn.initial_row` carries the initial belief's row after it.
-        let (table, row) = InitialRow::split(theta, game.joint_states, game.joint_actions);
         backend.set_theta(table);
         let mut envs = Envs::new(game.clone(), backend, ev.seed, first);
-        envs.initial_row = row.map(|r| InitialRow {
-            theta: r.to_vec(),
-            visits: vec![0.0; r.len()],
-        });
+        envs.initial_row = row.clone();
         let mut done = vec![false; b];
         let mut ret = vec![0.0f64; b];
         let mut rewards = vec![0.0; b];

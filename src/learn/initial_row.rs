@@ -86,8 +86,11 @@ impl InitialRow {
         coeff: &[f32],
         at_start: impl Fn(usize) -> bool,
     ) {
+        const ON_STACK: usize = 64;
         let na = self.theta.len();
-        let (mut total, mut weight) = (vec![0.0f32; na], vec![0.0f32; na]);
+        let (mut stack, mut heap) = ([0.0f32; 2 * ON_STACK], Vec::new());
+        let sums = crate::scratch::stack_or_heap(&mut stack, &mut heap, 2 * na, 0.0);
+        let (total, weight) = sums.split_at_mut(na);
         for e in (0..actions.len()).filter(|&e| at_start(e)) {
             let u = actions[e] as usize;
             self.visits[u] += 1.0;
@@ -95,7 +98,7 @@ impl InitialRow {
             total[u] += w * coeff[e];
             weight[u] += w;
         }
-        for ((t, s), w) in self.theta.iter_mut().zip(&total).zip(&weight) {
+        for ((t, s), w) in self.theta.iter_mut().zip(total.iter()).zip(weight.iter()) {
             if *w > 0.0 {
                 *t += s / w.max(1.0);
             }

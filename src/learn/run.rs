@@ -336,10 +336,10 @@ impl Envs {
         if let Some(msg) = self.backend.fault() {
             return Err(crate::error::Error::Device(msg));
         }
-        // An environment whose episode has not made a step is at the initial belief.
-        let at_start = |e: usize| !done[e] && steps[e] == 0;
         if let Some(row) = &self.initial_row {
-            row.add_to(&mut self.q, &mut self.mask, delta, at_start);
+            row.add_to(&mut self.q, &mut self.mask, delta, |e| {
+                at_start(done, steps, e)
+            });
         }
         // A non-finite Q-value would leave D_t empty or full of garbage: stop here, before the
         // rules draw from it or the update spreads it.
@@ -526,7 +526,7 @@ impl Envs {
             };
             if let Some(row) = &mut self.initial_row {
                 let steps = &self.episode_steps;
-                row.learn(step, &self.actions, coeff, |e| !done[e] && steps[e] == 0);
+                row.learn(step, &self.actions, coeff, |e| at_start(done, steps, e));
             }
             self.backend.learn(form, step, &self.actions, coeff, target);
         }
@@ -551,6 +551,12 @@ impl Envs {
         clock.lap(&mut self.phases.wall.resets, &mut self.phases.cpu.resets);
         Ok(totals)
     }
+}
+
+/// Whether environment `e` is running and its episode has made no step: it is at the
+/// initial belief.
+fn at_start(done: &[bool], steps: &[u64], e: usize) -> bool {
+    !done[e] && steps[e] == 0
 }
 
 /// Queries a search task takes in turn (`Envs::nearest_plays`).

@@ -115,18 +115,13 @@ impl<'a> Trainer<'a> {
         let (j, na) = (game.joint_states, game.joint_actions);
         let (table, row) = InitialRow::split(theta, j, na);
         if row.is_some() != cfg.learn.initial_row {
+            let held = if row.is_some() { "holds" } else { "holds no" };
             return Err(crate::error::Error::invalid(
                 "checkpoint",
                 format!(
-                    "{} the initial belief's own row, which learn.initial_row = {} {}; set it as the \
-                     run was started",
-                    if row.is_some() { "holds" } else { "holds no" },
-                    cfg.learn.initial_row,
-                    if row.is_some() {
-                        "does not expect"
-                    } else {
-                        "needs"
-                    },
+                    "{held} the initial belief's own row, against learn.initial_row = {}; set it \
+                     as the run was started",
+                    cfg.learn.initial_row
                 ),
             ));
         }
