@@ -499,11 +499,14 @@ impl Config {
         if l.envs == 0 {
             return bad("learn.envs", "must be at least 1".into());
         }
-        if self.eval.trials == 0 || self.eval.horizon == 0 || self.eval.batch == 0 {
-            return bad(
-                "eval",
-                "trials, horizon and batch must be at least 1".into(),
-            );
+        for (k, v) in [
+            ("eval.trials", self.eval.trials),
+            ("eval.horizon", self.eval.horizon),
+            ("eval.batch", self.eval.batch),
+        ] {
+            if v == 0 {
+                return bad(k, "must be at least 1".into());
+            }
         }
         // theta and the step sizes live in f32: a value finite in f64 may not be in f32.
         for (k, v) in [

@@ -90,11 +90,14 @@ pub(crate) fn load_run(run: &Path, set: &[String], rules: Option<&str>) -> Resul
     };
     let cfg_path = folder.join("config.toml");
     if !cfg_path.exists() {
-        return Err(Error::invalid(
-            run.display().to_string(),
-            "not a run folder (no config.toml)",
-        )
-        .into());
+        let why = if !run.exists() {
+            "no such file or folder"
+        } else if run.is_file() {
+            "no config.toml beside it (a parameter file is read with its run folder's config)"
+        } else {
+            "not a run folder (no config.toml)"
+        };
+        return Err(Error::invalid(run.display().to_string(), why).into());
     }
     let cfg = load_with_rules(&cfg_path, set, rules)?;
     let game = game_of(&cfg)?;

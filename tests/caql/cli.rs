@@ -308,7 +308,14 @@ fn bad_input_second_pass_messages() {
     )
     .unwrap();
     let missing = dir.join("nowhere.map").display().to_string();
+    let loose = w("loose.bin", "not a checkpoint");
     let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["eval", &missing], "no such file or folder"),
+        (vec!["eval", &loose], "no config.toml beside it"),
+        (
+            vec!["train", "configs/isr.toml", "--set", "eval.horizon=0"],
+            "--set eval.horizon: must be at least 1",
+        ),
         (vec!["show", &selfl], "to itself"),
         (vec!["show", &long], "characters)"),
         (vec!["show", &missing], "nowhere.map"),
