@@ -5,6 +5,7 @@ pub mod decide;
 pub mod eval;
 pub mod init;
 pub mod initial_row;
+mod nearest;
 pub mod phases;
 pub mod policy;
 pub mod run;

@@ -3,18 +3,19 @@
 
 use super::decide::{Decider, choose_in_turn};
 use super::initial_row::InitialRow;
+use super::nearest::{Asking, Searches};
 use super::phases::{Clock, Phases};
 use super::policy::Why;
-use crate::abap::bap::{self, JointSpace};
-use crate::abap::history::{History, Play, Scratch};
-use crate::abap::key::{BeliefKey, HashMap64, HashedKey, KeyMap};
+use crate::abap::bap::JointSpace;
+use crate::abap::history::{History, Play};
+use crate::abap::key::BeliefKey;
 use crate::backend::{Backend, UpdateForm};
-use crate::config::{Config, EvalHistory, Form, SameKey, Search, Team};
+use crate::config::{Config, EvalHistory, Form, SameKey, Team};
 use crate::model::team::MAX_ROBOTS;
 use crate::model::team::TeamGame;
 use crate::rng::Stream;
 use rayon::prelude::*;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 /// One step's totals over the environments.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -40,31 +41,8 @@ pub struct Envs {
     mask: Vec<u32>,
     /// Per-step work space, kept so that a step allocates little.
     near: Vec<Vec<(u32, u64)>>,
-    /// The nearest-play search's distinct queries: key hash -> query (the first key of that
-    /// hash; 12 bytes an entry, where a whole key is 144), the keys whose hash an unequal key
-    /// took first (`first_odd`, empty but for a 64-bit collision), each environment's query,
-    /// and each query's answer.
-    first_of: HashMap64<u32>,
-    first_odd: KeyMap<u32>,
-    /// Each environment's key with its hash, and where its search reads
-    /// (`BeliefKey::search_place`), worked out on every core while the key is in the cache.
-    hashed: Vec<HashedKey>,
-    places: Vec<u64>,
-    query_of: Vec<u32>,
-    /// The environment that asks each distinct query.
-    queries: Vec<usize>,
-    answers: Vec<Vec<(u32, u64)>>,
-    /// The queries searched (place, query), in the order they are searched, and their
-    /// answers in that order.
-    search_order: Vec<(u64, u32)>,
-    found: Vec<Vec<(u32, u64)>>,
-    /// Per distinct query: whether some environment asking it reads the answer.
-    needed: Vec<bool>,
-    /// Per environment: whether its rules read the plays this step.
-    reads: Vec<bool>,
-    /// The search's work spaces, lent to rayon's jobs and given back: a fresh one would be
-    /// allocated and zeroed per job (tens per step), each as large as the history.
-    scratch: Mutex<Vec<Scratch>>,
+    /// ABAP's searches and their answers.
+    searches: Searches,
     skip: Vec<bool>,
     coeff: Vec<f32>,
     target: Vec<f32>,
@@ -107,18 +85,7 @@ impl Envs {
             q_next: vec![0.0; e * game.joint_actions],
             mask: vec![0; e * crate::backend::mask_words(game.joint_actions)],
             near: vec![Vec::new(); e],
-            first_of: Default::default(),
-            first_odd: KeyMap::default(),
-            hashed: Vec::new(),
-            places: Vec::new(),
-            query_of: Vec::new(),
-            queries: Vec::new(),
-            answers: Vec::new(),
-            search_order: Vec::new(),
-            found: Vec::new(),
-            needed: Vec::new(),
-            reads: Vec::new(),
-            scratch: Mutex::new(Vec::new()),
+            searches: Searches::default(),
             skip: vec![false; e],
             coeff: vec![0.0; e],
             target: vec![0.0; e],
@@ -167,135 +134,6 @@ impl Envs {
     }
     pub fn is_empty(&self) -> bool {
         self.states.is_empty()
-    }
-
-    /// Each running environment's m nearest plays, as (joint action, time). Equal keys get
-    /// equal answers, so each distinct key is searched once (every environment just reset
-    /// asks with the initial belief's key), and the distinct searches run on every core.
-    /// A key whose every environment has a D_t of one joint action is not searched where BAP
-    /// plays that member without a draw (`bap::needs_plays`): its answer would not be read, unless
-    /// a trace records it.
-    ///
-    /// With `fill`, each environment's answer is copied to its plays (`plays`); without it
-    /// the choice writes them (`choose_in_turn`).
-    fn nearest_plays(&mut self, history: &History, cfg: &Config, done: &[bool], fill: bool) {
-        let (m, search) = (cfg.abap.m, cfg.abap.search);
-        self.keys
-            .par_iter()
-            .with_min_len(256)
-            .map(|k| (HashedKey::of(k), k.search_place()))
-            .unzip_into_vecs(&mut self.hashed, &mut self.places);
-        // Whether each environment's rules read the plays, on every core: D is unpacked only
-        // under the option.
-        let (na, words) = (
-            self.game.joint_actions,
-            crate::backend::mask_words(self.game.joint_actions),
-        );
-        let (mask, space, record) = (&self.mask, &self.space, self.record);
-        (0..done.len())
-            .into_par_iter()
-            .with_min_len(256)
-            .map_init(Vec::new, |in_d: &mut Vec<bool>, e| {
-                if done[e] {
-                    return false;
-                }
-                let mask = &mask[e * words..(e + 1) * words];
-                let members = mask.iter().map(|w| w.count_ones() as usize).sum();
-                let product = cfg.abap.product != bap::Product::Bap && {
-                    in_d.resize(na, false);
-                    crate::backend::unpack_mask(mask, in_d);
-                    bap::by_product(space, in_d, cfg.abap.product)
-                };
-                record || (bap::needs_plays(members, cfg.abap.uninformed) && !product)
-            })
-            .collect_into_vec(&mut self.reads);
-        let (first, odd) = (&mut self.first_of, &mut self.first_odd);
-        let (of, queries) = (&mut self.query_of, &mut self.queries);
-        first.clear();
-        odd.clear();
-        of.clear();
-        queries.clear();
-        let needed = &mut self.needed;
-        needed.clear();
-        let hashed = &self.hashed;
-        for (e, k) in hashed.iter().enumerate() {
-            if done[e] {
-                of.push(u32::MAX);
-                continue;
-            }
-            let n = queries.len() as u32;
-            let q = match *first.entry(k.hash()).or_insert(n) {
-                q if q == n || hashed[queries[q as usize]] == *k => q,
-                _ => *odd.entry(*k).or_insert(n),
-            };
-            if q == n {
-                queries.push(e);
-                needed.push(false);
-            }
-            needed[q as usize] |= self.reads[e];
-            of.push(q);
-        }
-        let keys = &self.keys;
-        self.phases.searches += needed.iter().filter(|&&n| n).count() as f64;
-        // Searched by `search_place`, not in environment order: on a saved CMU* history that
-        // is a quarter faster on two threads. Each answer depends on its key alone. The
-        // places were worked out with the hashes, not at each comparison.
-        let (order, places) = (&mut self.search_order, &self.places);
-        order.clear();
-        order.extend(
-            (0..queries.len() as u32)
-                .filter(|&q| needed[q as usize])
-                .map(|q| (places[queries[q as usize]], q)),
-        );
-        order.par_sort_unstable();
-        self.answers.resize_with(queries.len(), Vec::new);
-        self.answers[..queries.len()]
-            .iter_mut()
-            .for_each(Vec::clear);
-        self.found.resize_with(order.len(), Vec::new);
-        // In runs of queries; each search asks for the lists of the query after next, and for
-        // the next one's newest postings near its mode (all the approximate search reads, the
-        // start of the exact one's walk), while it works. Further ahead gained no more.
-        self.found[..order.len()]
-            .par_chunks_mut(QUERY_RUN)
-            .zip(order.par_chunks(QUERY_RUN))
-            .for_each_init(
-                || (Lent::from(&self.scratch), Vec::new()),
-                |(w, near), (outs, run)| {
-                    for (i, (out, &(_, q))) in outs.iter_mut().zip(run).enumerate() {
-                        if let Some(&(place, _)) = run.get(i + 2) {
-                            history.ask_for_lists(place);
-                        }
-                        if let Some(&(place, _)) = run.get(i + 1) {
-                            history.ask_for_place(place, m);
-                        }
-                        out.clear();
-                        let key = &keys[queries[q as usize]];
-                        match search {
-                            Search::Exact => *near = history.nearest_in(key, m, w),
-                            Search::Approximate => history.nearest_approx_into(key, m, w, near),
-                        }
-                        out.extend(near.iter().map(|n| (n.action, n.time)));
-                    }
-                },
-            );
-        for (found, &(_, q)) in self.found.iter_mut().zip(order.iter()) {
-            std::mem::swap(&mut self.answers[q as usize], found);
-        }
-        if !fill {
-            return;
-        }
-        let answers = &self.answers;
-        self.near
-            .par_iter_mut()
-            .zip(of.par_iter())
-            .with_min_len(256)
-            .for_each(|(near, &q)| {
-                near.clear();
-                if q != u32::MAX {
-                    near.extend_from_slice(&answers[q as usize]);
-                }
-            });
     }
 
     /// Puts environments back at the start configuration and the initial belief.
@@ -352,7 +190,17 @@ impl Envs {
         let in_turn = record_plays && cfg.abap.same_key == SameKey::InTurn;
         if use_history {
             // In turn, the choice writes each running environment's plays itself.
-            self.nearest_plays(history, cfg, done, self.record || !in_turn);
+            let ask = Asking {
+                keys: &self.keys,
+                mask: &self.mask,
+                space: &self.space,
+                record: self.record,
+                done,
+            };
+            self.phases.searches += self.searches.search(history, cfg, &ask) as f64;
+            if self.record || !in_turn {
+                self.searches.fill(&mut self.near);
+            }
         }
         clock.lap(&mut self.phases.wall.search, &mut self.phases.cpu.search);
         let explore = learn.then(|| (cfg.epsilon(t), cfg.tau(t)));
@@ -374,8 +222,8 @@ impl Envs {
                 &decider,
                 &mut self.agent_rng,
                 &mut self.near,
-                &self.query_of,
-                &self.answers,
+                &self.searches.query_of,
+                &self.searches.answers,
                 t,
                 done,
             );
@@ -559,9 +407,6 @@ fn at_start(done: &[bool], steps: &[u64], e: usize) -> bool {
     !done[e] && steps[e] == 0
 }
 
-/// Queries a search task takes in turn (`Envs::nearest_plays`).
-const QUERY_RUN: usize = 16;
-
 /// Fails on the first non-finite value among the running environments' rows of `q`.
 fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::error::Result<()> {
     let bad = q
@@ -580,42 +425,5 @@ fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::err
             transitions: t,
             what: format!("{what} of joint action {u} in environment {e} is {v}"),
         }),
-    }
-}
-
-/// A work space taken from a pool for one rayon job, given back when the job ends.
-struct Lent<'a> {
-    pool: &'a Mutex<Vec<Scratch>>,
-    w: Scratch,
-}
-
-impl<'a> Lent<'a> {
-    fn from(pool: &'a Mutex<Vec<Scratch>>) -> Lent<'a> {
-        let w = pool.lock().map(|mut p| p.pop()).ok().flatten();
-        Lent {
-            pool,
-            w: w.unwrap_or_default(),
-        }
-    }
-}
-
-impl Drop for Lent<'_> {
-    fn drop(&mut self) {
-        if let Ok(mut p) = self.pool.lock() {
-            p.push(std::mem::take(&mut self.w));
-        }
-    }
-}
-
-impl std::ops::Deref for Lent<'_> {
-    type Target = Scratch;
-    fn deref(&self) -> &Scratch {
-        &self.w
-    }
-}
-
-impl std::ops::DerefMut for Lent<'_> {
-    fn deref_mut(&mut self) -> &mut Scratch {
-        &mut self.w
     }
 }
