@@ -1,7 +1,7 @@
 //! `caql sweep` (seeds x scenarios x methods as separate run folders, run here in parallel
 //! or written as a Slurm job array) and `caql report` (Table I over seeds from run folders).
 
-use super::{Session, Usage, bar};
+use super::{Session, Usage, bar, interrupt};
 use anyhow::Result;
 use caql::config::Method;
 use caql::error::Error;
@@ -9,7 +9,7 @@ use caql::scenario;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 
 pub struct SweepArgs {
     pub scenarios: Vec<String>,
@@ -150,41 +150,54 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let parallel = a.jobs.unwrap_or(cores).min(jobs.len());
     let threads = (cores / parallel).max(1).to_string();
+    // A signal stops the sweep: no new run starts, and the running ones hear it once.
+    interrupt::watch();
     let pb = bar(cli, jobs.len() as u64, "sweep");
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let failed = std::sync::Mutex::new(Vec::new());
-    let one = |j: &Job| -> std::result::Result<(), String> {
+    let ended = std::sync::Mutex::new(Vec::new());
+    let one = |j: &Job| -> Ended {
         for cmd in &j.commands {
-            let out = Command::new(&cmd[0])
-                .args(["--threads", &threads])
-                .args(&cmd[1..])
-                .output()
-                .map_err(|e| format!("{}: {e}", j.dir.display()))?;
-            if !out.status.success() {
-                return Err(format!(
-                    "{}: {}",
-                    j.dir.display(),
-                    String::from_utf8_lossy(&out.stderr).trim()
-                ));
+            match run_child(cmd, &threads, &j.dir) {
+                Ended::Done => {}
+                other => return other,
             }
         }
-        Ok(())
+        Ended::Done
     };
     std::thread::scope(|scope| {
         for _ in 0..parallel {
             scope.spawn(|| {
-                while let Some(j) = jobs.get(next.fetch_add(1, std::sync::atomic::Ordering::SeqCst))
+                while !interrupt::requested()
+                    && let Some(j) =
+                        jobs.get(next.fetch_add(1, std::sync::atomic::Ordering::SeqCst))
                 {
-                    if let Err(e) = one(j) {
-                        failed.lock().expect("sweep worker").push(e);
-                    }
+                    let e = one(j);
+                    ended.lock().expect("sweep worker").push(e);
                     pb.inc(1);
                 }
             });
         }
     });
-    let failed = failed.into_inner().expect("sweep worker");
+    let ended = ended.into_inner().expect("sweep worker");
     pb.finish_and_clear();
+    let count = |f: fn(&Ended) -> bool| ended.iter().filter(|e| f(e)).count();
+    if interrupt::requested() {
+        return Err(super::Interrupted(format!(
+            "interrupted: {} of {} runs finished, {} stopped part-way (a stopped training keeps its checkpoint: caql train --resume RUN), {} not started; no report written",
+            count(|e| matches!(e, Ended::Done)),
+            jobs.len(),
+            count(|e| !matches!(e, Ended::Done)),
+            jobs.len() - ended.len()
+        ))
+        .into());
+    }
+    let failed: Vec<&str> = ended
+        .iter()
+        .filter_map(|e| match e {
+            Ended::Failed(msg) => Some(msg.as_str()),
+            _ => None,
+        })
+        .collect();
     if !failed.is_empty() {
         return Err(super::Failed(format!(
             "{} of {} runs failed: {}",
@@ -204,6 +217,80 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     }
     let dirs: Vec<PathBuf> = jobs.into_iter().map(|j| j.dir).collect();
     report(cli, &dirs, Some(&a.out.join("table1")))
+}
+
+/// How a run's command ended.
+enum Ended {
+    Done,
+    /// Its error output, after the run's folder.
+    Failed(String),
+    /// Stopped by the signal the sweep passed on.
+    Stopped,
+}
+
+/// Runs one of a job's commands as a child process in its own process group, so that a
+/// Ctrl-C at the terminal reaches the sweep alone, which passes the first signal on once:
+/// the trainer then writes its checkpoint and stops (a second signal would end it at once,
+/// with none). A child whose sweep dies, even by SIGKILL, is sent SIGTERM, so no trainer
+/// outlives its sweep.
+fn run_child(cmd: &[String], threads: &str, dir: &Path) -> Ended {
+    use std::io::Read;
+    use std::os::unix::process::CommandExt;
+    let mut c = Command::new(&cmd[0]);
+    c.args(["--threads", threads])
+        .args(&cmd[1..])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .env(interrupt::SWEEP_PARENT, std::process::id().to_string())
+        .process_group(0);
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: between fork and exec the closure calls only async-signal-safe functions.
+    unsafe {
+        c.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The sweep may have died before the request took hold.
+            if libc::getppid() != parent {
+                libc::_exit(143);
+            }
+            Ok(())
+        });
+    }
+    let mut child = match c.spawn() {
+        Ok(child) => child,
+        Err(e) => return Ended::Failed(format!("{}: {e}", dir.display())),
+    };
+    let stderr = child.stderr.take();
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        if let Some(mut s) = stderr {
+            let _ = s.read_to_string(&mut text);
+        }
+        text
+    });
+    let mut passed_on = false;
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(status)) => break Ok(status),
+            Ok(None) => {}
+            Err(e) => break Err(e),
+        }
+        if !passed_on && let Some(sig) = interrupt::received() {
+            // SAFETY: a plain kill(2) of our own child, which has not been reaped.
+            unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+            passed_on = true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let text = reader.join().unwrap_or_default();
+    match status {
+        Ok(s) if s.success() => Ended::Done,
+        _ if passed_on => Ended::Stopped,
+        Ok(_) => Ended::Failed(format!("{}: {}", dir.display(), text.trim())),
+        Err(e) => Ended::Failed(format!("{}: {e}", dir.display())),
+    }
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {

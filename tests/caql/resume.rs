@@ -573,3 +573,94 @@ fn an_early_ctrl_c_still_writes_a_checkpoint() {
     assert_ran(&st);
     assert!(cut.join("params.bin").exists() && !cut.join("checkpoint.bin").exists());
 }
+
+/// The processes whose command line names `dir`.
+fn processes_naming(dir: &Path) -> Vec<u32> {
+    let needle = dir.display().to_string();
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| {
+            let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+            let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+            String::from_utf8_lossy(&cmd)
+                .contains(&needle)
+                .then_some(pid)
+        })
+        .collect()
+}
+
+/// A local sweep stopped by a signal passes it on once: each trainer writes its checkpoint
+/// and stops, and the sweep says so in one line with 128 + the signal. Killed outright, its
+/// trainers still stop with a checkpoint; none outlives it.
+#[test]
+fn a_stopped_sweep_leaves_checkpoints_and_no_trainer() {
+    for (signal, code) in [("TERM", Some(143)), ("KILL", None)] {
+        let dir = scratch(&format!("sweep-{signal}"));
+        let mut child = caql_cmd()
+            .args([
+                "sweep",
+                "--scenarios",
+                "isr",
+                "--methods",
+                "caql,no-coord",
+                "--seeds",
+                "1",
+                "--jobs",
+                "2",
+                // No periodic checkpoint: one there comes from the stop.
+                "--set",
+                "learn.transitions=100000000",
+                "--set",
+                "learn.checkpoint_every=50000000",
+                "--out",
+            ])
+            .arg(&dir)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let runs = [dir.join("isr-caql-s1"), dir.join("isr-no-coord-s1")];
+        // A trainer watches for signals before it writes its config.
+        for r in &runs {
+            wait_for(&r.join("config.toml"), &mut child);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let ok = Command::new("sh")
+            .args(["-c", &format!("kill -{signal} {}", child.id())])
+            .status()
+            .unwrap();
+        assert!(ok.success());
+        let out = child.wait_with_output().unwrap();
+        let msg = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), code, "{signal}: {msg}");
+        if code.is_some() {
+            assert_eq!(msg.trim().lines().count(), 1, "{msg}");
+            assert!(
+                msg.contains("interrupted: 0 of 2 runs finished, 2 stopped"),
+                "{msg}"
+            );
+        }
+        let t = std::time::Instant::now();
+        while !processes_naming(&dir).is_empty() {
+            assert!(
+                t.elapsed().as_secs() < 60,
+                "{signal}: trainers outlived the sweep"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        for r in &runs {
+            assert!(
+                r.join("checkpoint.bin").exists(),
+                "{signal}: {} has no checkpoint",
+                r.display()
+            );
+            let st = caql_cmd()
+                .args(["eval", "--set", "eval.trials=2"])
+                .arg(r.join("checkpoint.bin"))
+                .output()
+                .unwrap();
+            assert_ran(&st);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
