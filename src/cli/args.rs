@@ -217,6 +217,10 @@ pub(crate) enum Cmd {
         /// Write `<out>/sweep.sbatch` (one array task per run) instead of running.
         #[arg(long)]
         slurm: bool,
+        /// Go on with a sweep already in `--out`: finished runs are kept (their missing
+        /// evaluations made), stopped ones resumed from their checkpoints, the rest started.
+        #[arg(long)]
+        resume: bool,
     },
     /// Table I from run folders: mean ± std over seeds per scenario and method.
     Report {

@@ -40,7 +40,7 @@ use import::import_cmd;
 use scenarios::scenarios;
 use session::Session;
 use simulate::simulate;
-pub(crate) use train::{Interrupted, resumable_overrides, train_run};
+pub(crate) use train::{Interrupted, resumable, resumable_overrides, train_run};
 
 /// Runs the command; `Err` carries the message and the exit code.
 pub fn run(args: Cli) -> std::result::Result<(), (String, i32)> {
@@ -213,6 +213,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             set,
             out,
             slurm,
+            resume,
         } => sweep::sweep(
             cli,
             &sweep::SweepArgs {
@@ -223,6 +224,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                 set: set.clone(),
                 out: out.clone(),
                 slurm: *slurm,
+                resume: *resume,
             },
         ),
         Cmd::Report { runs, out } => {

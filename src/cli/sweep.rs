@@ -19,6 +19,7 @@ pub struct SweepArgs {
     pub set: Vec<String>,
     pub out: PathBuf,
     pub slurm: bool,
+    pub resume: bool,
 }
 
 /// One run: its folder and the command lines that make it: train, then eval (for a CAQL run
@@ -83,6 +84,11 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     for job in &plan {
         let path = configs.join(format!("{}.toml", job.scenario.id));
         let dir = a.out.join(job.name());
+        let state = if a.resume {
+            resume_state(&dir, &job.cfg)?
+        } else {
+            State::Fresh
+        };
         let mut train = vec![
             exe.clone(),
             "--quiet".into(),
@@ -91,21 +97,54 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
         ];
         let mut eval = train.clone();
         eval.extend(["eval".into(), dir.display().to_string()]);
-        train.extend(["train".into(), path.display().to_string()]);
-        for kv in &job.overrides {
-            train.extend(["--set".into(), kv.clone()]);
+        let mut commands = Vec::new();
+        match &state {
+            State::Fresh => {
+                train.extend(["train".into(), path.display().to_string()]);
+                for kv in &job.overrides {
+                    train.extend(["--set".into(), kv.clone()]);
+                }
+                // The sweep owns its folder: a fresh run replaces what was there.
+                train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
+                commands.push(train);
+            }
+            State::Stopped(set) => {
+                train.extend(["train".into(), "--resume".into(), dir.display().to_string()]);
+                for kv in set {
+                    train.extend(["--set".into(), kv.clone()]);
+                }
+                commands.push(train);
+            }
+            State::Finished => {}
         }
-        // The sweep owns its folder: a rerun replaces its runs.
-        train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
-        let mut commands = vec![train, eval.clone()];
+        let mut evals = vec![(eval.clone(), "eval.json".to_string())];
         if job.method == Method::Caql {
             for rule in caql::learn::eval::SAME_THETA_RULES {
                 let mut e = eval.clone();
                 e.extend(["--method".into(), rule.name().into()]);
+                evals.push((e, format!("eval-{}.json", rule.name())));
+            }
+        }
+        for (e, written) in evals {
+            // A finished run keeps the evaluations it has: they were made on its own config.
+            if !(matches!(state, State::Finished) && dir.join(&written).exists()) {
                 commands.push(e);
             }
         }
         jobs.push(Job { dir, commands });
+    }
+    let total = jobs.len();
+    let finished = jobs.iter().filter(|j| j.commands.is_empty()).count();
+    jobs.retain(|j| !j.commands.is_empty());
+    let dirs: Vec<PathBuf> = plan.iter().map(|j| a.out.join(j.name())).collect();
+    if jobs.is_empty() {
+        if !cli.quiet {
+            println!("all {total} runs in {} are finished", a.out.display());
+        }
+        return report(cli, &dirs, Some(&a.out.join("table1")));
+    }
+    if a.resume && finished > 0 && !cli.quiet {
+        println!("{finished} of {total} runs are finished and kept");
     }
     if a.slurm {
         let line = |v: &[String]| {
@@ -183,7 +222,7 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     let count = |f: fn(&Ended) -> bool| ended.iter().filter(|e| f(e)).count();
     if interrupt::requested() {
         return Err(super::Interrupted(format!(
-            "interrupted: {} of {} runs finished, {} stopped part-way (a stopped training keeps its checkpoint: caql train --resume RUN), {} not started; no report written",
+            "interrupted: {} of {} runs finished, {} stopped part-way, {} not started; no report written; go on with the same sweep and --resume",
             count(|e| matches!(e, Ended::Done)),
             jobs.len(),
             count(|e| !matches!(e, Ended::Done)),
@@ -210,13 +249,98 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
     if !cli.quiet {
         println!(
             "{} runs in {}; table: caql report {}/*-s*",
-            jobs.len(),
+            total,
             a.out.display(),
             a.out.display()
         );
     }
-    let dirs: Vec<PathBuf> = jobs.into_iter().map(|j| j.dir).collect();
     report(cli, &dirs, Some(&a.out.join("table1")))
+}
+
+/// Where a run folder of a sweep stands, for `--resume`.
+enum State {
+    /// Nothing to go on from: trained anew.
+    Fresh,
+    /// Stopped with a checkpoint: resumed, with these resumable keys set to the sweep's values.
+    Stopped(Vec<String>),
+    /// Trained: only its missing evaluations are made.
+    Finished,
+}
+
+/// Where `dir` stands against the sweep's config `cfg` for it. A run made with another config
+/// is refused, naming the first key that differs, rather than mixed into the table; of the
+/// keys a resumed run can take anew (`learn.transitions`, `eval.*`, ...), a stopped run is
+/// given the sweep's values and a finished one must already have them.
+fn resume_state(dir: &Path, cfg: &caql::config::Config) -> Result<State> {
+    let path = dir.join("config.toml");
+    let stopped = dir.join("checkpoint.bin").exists();
+    let finished = dir.join("params.bin").exists();
+    if !path.exists() || !(stopped || finished) {
+        return Ok(State::Fresh);
+    }
+    let run = caql::config::Config::load(Some(&path), &[])?;
+    let mut differ = Vec::new();
+    differing(
+        &toml::Value::try_from(&run)?,
+        &toml::Value::try_from(cfg)?,
+        "",
+        &mut differ,
+    );
+    let refuse = |key: &str, why: &str| -> Result<State> {
+        Err(Error::invalid(
+            path.display().to_string(),
+            format!("{key} {why}; run without --resume to start it over"),
+        )
+        .into())
+    };
+    let mut set = Vec::new();
+    for (key, value) in differ {
+        let Some(value) = value.filter(|_| super::resumable(&key)) else {
+            return refuse(&key, "differs from this sweep's");
+        };
+        if finished && (key == "learn.transitions" || key.starts_with("eval.")) {
+            return refuse(&key, "of the finished run differs from this sweep's");
+        }
+        set.push(format!("{key}={value}"));
+    }
+    // params.bin is written last, and then the checkpoint removed: with both, the run ended.
+    Ok(if finished {
+        State::Finished
+    } else {
+        State::Stopped(set)
+    })
+}
+
+/// The dotted keys whose values differ between `a` and `b`, with `b`'s value (`None`: the
+/// key is unset in `b`).
+fn differing(
+    a: &toml::Value,
+    b: &toml::Value,
+    prefix: &str,
+    out: &mut Vec<(String, Option<toml::Value>)>,
+) {
+    match (a, b) {
+        (toml::Value::Table(x), toml::Value::Table(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                match (x.get(k), y.get(k)) {
+                    (Some(p), Some(q)) => differing(p, q, &key, out),
+                    (_, Some(q)) => out.push((key, Some(q.clone()))),
+                    (Some(_), None) => out.push((key, None)),
+                    (None, None) => {}
+                }
+            }
+        }
+        _ if a != b => out.push((prefix.to_string(), Some(b.clone()))),
+        _ => {}
+    }
 }
 
 /// How a run's command ended.

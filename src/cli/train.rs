@@ -13,11 +13,7 @@ use std::path::Path;
 pub(crate) fn resumable_overrides(set: &[String]) -> Result<()> {
     for o in set {
         let key = o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim();
-        let ok = matches!(
-            key,
-            "learn.transitions" | "learn.checkpoint_every" | "memory_limit_bytes"
-        ) || key.starts_with("eval.");
-        if !ok {
+        if !resumable(key) {
             bail!(Usage(format!(
                 "--set {key}: a resumed run keeps the settings its checkpoint was made with; only \
                  learn.transitions, learn.checkpoint_every, eval.* and memory_limit_bytes can change"
@@ -25,6 +21,14 @@ pub(crate) fn resumable_overrides(set: &[String]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Whether a resumed run can take a new value of `key` (a dotted config key).
+pub(crate) fn resumable(key: &str) -> bool {
+    matches!(
+        key,
+        "learn.transitions" | "learn.checkpoint_every" | "memory_limit_bytes"
+    ) || key.starts_with("eval.")
 }
 
 /// Training stopped by Ctrl-C after a checkpoint (exit status 130).

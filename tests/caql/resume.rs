@@ -598,21 +598,11 @@ fn a_stopped_sweep_leaves_checkpoints_and_no_trainer() {
     for (signal, code) in [("TERM", Some(143)), ("KILL", None)] {
         let dir = scratch(&format!("sweep-{signal}"));
         let mut child = caql_cmd()
+            .args(SWEEP)
             .args([
-                "sweep",
-                "--scenarios",
-                "isr",
-                "--methods",
-                "caql,no-coord",
-                "--seeds",
-                "1",
-                "--jobs",
-                "2",
                 // No periodic checkpoint: one there comes from the stop.
                 "--set",
                 "learn.transitions=100000000",
-                "--set",
-                "learn.checkpoint_every=50000000",
                 "--out",
             ])
             .arg(&dir)
@@ -624,7 +614,8 @@ fn a_stopped_sweep_leaves_checkpoints_and_no_trainer() {
         for r in &runs {
             wait_for(&r.join("config.toml"), &mut child);
         }
-        std::thread::sleep(std::time::Duration::from_millis(300));
+        // Long enough for the curve to hold rows, which a resumed run keeps as they were.
+        std::thread::sleep(std::time::Duration::from_millis(1000));
         let ok = Command::new("sh")
             .args(["-c", &format!("kill -{signal} {}", child.id())])
             .status()
@@ -661,6 +652,100 @@ fn a_stopped_sweep_leaves_checkpoints_and_no_trainer() {
                 .unwrap();
             assert_ran(&st);
         }
+        if code.is_some() {
+            go_on_with_the_sweep(&dir, &runs);
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
+}
+
+/// The sweep of `a_stopped_sweep_leaves_checkpoints_and_no_trainer`, less its length.
+const SWEEP: &[&str] = &[
+    "sweep",
+    "--scenarios",
+    "isr",
+    "--methods",
+    "caql,no-coord",
+    "--seeds",
+    "1",
+    "--jobs",
+    "2",
+    "--set",
+    "learn.envs=64",
+    "--set",
+    "learn.checkpoint_every=50000000",
+    "--set",
+    "eval.trials=20",
+    "--set",
+    "learn.log_every=2000",
+];
+
+/// `caql sweep --resume` on the stopped sweep in `dir`: the stopped runs go on from their
+/// checkpoints to the new length and end as a run of that length from the start would; then
+/// nothing is left to run; a sweep of another config is refused, naming the key.
+fn go_on_with_the_sweep(dir: &Path, runs: &[PathBuf]) {
+    let sweep = |extra: &[&str]| {
+        caql_cmd()
+            .args(SWEEP)
+            .args(extra)
+            .arg("--out")
+            .arg(dir)
+            .arg("--resume")
+            .output()
+            .unwrap()
+    };
+    // The rows logged before the stop, timings included, which a fresh start would not repeat.
+    let curve = |d: &Path| std::fs::read_to_string(d.join("curve.csv")).unwrap();
+    let before = curve(&runs[0]);
+    assert!(
+        before.lines().count() >= 2,
+        "no rows before the stop: {before}"
+    );
+    assert_ran(&sweep(&["--set", "learn.transitions=100000"]));
+    assert!(dir.join("table1.md").exists());
+    assert!(
+        curve(&runs[0]).starts_with(&before),
+        "the stopped run was not resumed"
+    );
+    let whole = dir.join("whole");
+    assert_ran(
+        &caql_cmd()
+            .args(["train", "configs/isr.toml"])
+            .args(["--set", "learn.method=\"caql\"", "--set", "learn.seed=1"])
+            .args(["--set", "learn.envs=64", "--set", "eval.trials=20"])
+            .args(["--set", "learn.log_every=2000"])
+            .args(["--set", "learn.transitions=100000"])
+            .arg("-o")
+            .arg(&whole)
+            .output()
+            .unwrap(),
+    );
+    let params = |d: &Path| std::fs::read(d.join("params.bin")).unwrap();
+    assert!(
+        params(&runs[0]) == params(&whole),
+        "the resumed run differs from a whole one"
+    );
+    for r in runs {
+        for f in ["eval.json", "params.bin"] {
+            assert!(r.join(f).exists(), "{}: no {f}", r.display());
+        }
+        assert!(!r.join("checkpoint.bin").exists());
+    }
+    let stamp = std::fs::metadata(runs[0].join("params.bin"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    // Nothing left to run: the table again, the runs untouched (checked below).
+    assert_ran(&sweep(&["--set", "learn.transitions=100000"]));
+    let other = sweep(&["--set", "learn.transitions=100000", "--set", "abap.m=16"]);
+    assert_eq!(other.status.code(), Some(2));
+    let msg = String::from_utf8_lossy(&other.stderr);
+    assert!(msg.contains("abap.m differs"), "{msg}");
+    let longer = sweep(&["--set", "learn.transitions=200000"]);
+    assert_eq!(longer.status.code(), Some(2));
+    let modified = std::fs::metadata(runs[0].join("params.bin"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    assert_eq!(stamp, modified, "a finished run was redone");
 }
