@@ -9,6 +9,7 @@ mod interrupt;
 mod plot;
 mod quality;
 mod render;
+mod report;
 mod reproduce;
 mod scenarios;
 mod search;
@@ -231,7 +232,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             if runs.is_empty() {
                 return Err(Usage("give at least one run folder".into()).into());
             }
-            sweep::report(cli, runs, out.as_deref())
+            report::report(cli, runs, out.as_deref())
         }
         Cmd::Trace {
             run,

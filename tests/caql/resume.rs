@@ -627,7 +627,7 @@ fn a_stopped_sweep_leaves_checkpoints_and_no_trainer() {
         if code.is_some() {
             assert_eq!(msg.trim().lines().count(), 1, "{msg}");
             assert!(
-                msg.contains("interrupted: 0 of 2 runs finished, 2 stopped"),
+                msg.contains("interrupted: 0 of 2 runs finished, 2 stopped part-way, 0 failed"),
                 "{msg}"
             );
         }
