@@ -41,7 +41,9 @@ use import::import_cmd;
 use scenarios::scenarios;
 use session::Session;
 use simulate::simulate;
-pub(crate) use train::{Interrupted, resumable, resumable_overrides, train_run};
+pub(crate) use train::{
+    Interrupted, experiment_stopped, resumable, resumable_overrides, train_run,
+};
 
 /// Runs the command; `Err` carries the message and the exit code.
 pub fn run(args: Cli) -> std::result::Result<(), (String, i32)> {

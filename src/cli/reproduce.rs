@@ -140,10 +140,11 @@ pub fn reproduce(
         jobs.par_iter()
             .with_max_len(1)
             .map(run)
-            .collect::<Result<_>>()?
+            .collect::<Result<_>>()
     } else {
-        jobs.iter().map(run).collect::<Result<_>>()?
-    };
+        jobs.iter().map(run).collect::<Result<_>>()
+    }
+    .map_err(|e| super::experiment_stopped(e, "caql reproduce", &out.join("runs")))?;
     pb.finish_and_clear();
     let mut rows = Vec::new();
     for (group, results) in jobs

@@ -179,10 +179,11 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
             .par_iter()
             .with_max_len(1)
             .map(run)
-            .collect::<Result<_>>()?
+            .collect::<Result<_>>()
     } else {
-        learners.iter().map(run).collect::<Result<_>>()?
-    };
+        learners.iter().map(run).collect::<Result<_>>()
+    }
+    .map_err(|e| super::experiment_stopped(e, "caql teams", &a.out.join("runs")))?;
     pb.finish_and_clear();
     let doc = summary(
         &ids,

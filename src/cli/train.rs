@@ -36,6 +36,19 @@ pub(crate) fn resumable(key: &str) -> bool {
 #[error("{0}")]
 pub(crate) struct Interrupted(pub(crate) String);
 
+/// An experiment of many runs (`what`, its runs under `runs`) stopped by a signal: says so for
+/// the whole, where one run's message would point at that run alone.
+pub(crate) fn experiment_stopped(e: anyhow::Error, what: &str, runs: &Path) -> anyhow::Error {
+    if e.downcast_ref::<Interrupted>().is_none() {
+        return e;
+    }
+    Interrupted(format!(
+        "interrupted: the runs under {} that were under way keep their checkpoints (caql train --resume RUN goes on with one); {what} starts over when run again",
+        runs.display()
+    ))
+    .into()
+}
+
 /// Trains and writes the run folder: config.toml and run.json first, checkpoint.bin every
 /// `learn.checkpoint_every` transitions and on Ctrl-C, then curve.csv, curve.jsonl and
 /// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no

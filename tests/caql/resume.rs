@@ -749,3 +749,34 @@ fn go_on_with_the_sweep(dir: &Path, runs: &[PathBuf]) {
         .unwrap();
     assert_eq!(stamp, modified, "a finished run was redone");
 }
+
+/// `caql reproduce` stopped by a signal says so for the whole experiment, not as one run's
+/// resume hint, and exits 130.
+#[test]
+fn a_stopped_reproduce_says_what_stays() {
+    let dir = scratch("reproduce-stop");
+    let out = dir.join("r");
+    let mut child = caql_cmd()
+        .args(["reproduce", "--quick", "--scenarios", "isr", "-o"])
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for(&out.join("runs/isr-caql/config.toml"), &mut child);
+    let ok = Command::new("sh")
+        .args(["-c", &format!("kill -INT {}", child.id())])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let done = child.wait_with_output().unwrap();
+    let msg = String::from_utf8_lossy(&done.stderr);
+    if done.status.code() == Some(130) {
+        assert_eq!(msg.trim().lines().count(), 1, "{msg}");
+        assert!(msg.contains("caql reproduce starts over"), "{msg}");
+        assert!(!msg.contains("go on with:"), "{msg}");
+    } else {
+        // Every run had ended before the signal.
+        assert!(done.status.success(), "{msg}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
