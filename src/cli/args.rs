@@ -108,6 +108,10 @@ pub(crate) enum Cmd {
         /// Override a config key in every run, after `--quick`'s sizes (repeatable).
         #[arg(long = "set")]
         set: Vec<String>,
+        /// Go on with the runs already in `<out>/runs`: finished ones are read back (and
+        /// evaluated again), stopped ones resumed from their checkpoints, the rest trained.
+        #[arg(long)]
+        resume: bool,
     },
     /// Replay evaluation trials step by step into a JSON-lines trace (trial i is trial i of
     /// `caql eval`).

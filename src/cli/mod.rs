@@ -11,6 +11,7 @@ mod quality;
 mod render;
 mod report;
 mod reproduce;
+mod resume;
 mod scenarios;
 mod search;
 mod session;
@@ -185,10 +186,11 @@ fn dispatch(cli: &Session) -> Result<()> {
             out,
             scenarios,
             set,
+            resume,
         } => {
             let default = if *quick { "results/quick" } else { "results" };
             let out = out.clone().unwrap_or_else(|| default.into());
-            reproduce::reproduce(cli, *quick, &out, scenarios, set)
+            reproduce::reproduce(cli, *quick, &out, scenarios, set, *resume)
         }
         Cmd::Teams {
             scenarios,

@@ -2,6 +2,7 @@
 //! beside the paper's) and Figure 3 (total reward during learning, CAQL and No-Coord).
 
 use super::plot::{Series, draw_both};
+use super::resume::{Stand, state_of};
 use super::{Session, bar_forced, device, eval_stats, game_of, train_run};
 use anyhow::Result;
 use caql::backend::device::Device;
@@ -36,6 +37,7 @@ pub fn reproduce(
     out: &Path,
     only: &[String],
     extra: &[String],
+    resume: bool,
 ) -> Result<()> {
     // Every config must parse before anything starts.
     let ids: Vec<String> = if only.is_empty() {
@@ -88,8 +90,23 @@ pub fn reproduce(
         let game = game_of(cfg)?;
         let t0 = std::time::Instant::now();
         let run_dir = out.join("runs").join(job.name());
-        let trained = train_run(cli, cfg, &run_dir, true, false)?;
-        let train_s = t0.elapsed().as_secs_f64();
+        let stand = if resume {
+            state_of(&run_dir, cfg)?
+        } else {
+            Stand::Fresh
+        };
+        // A resumed run's seconds are those of its last part.
+        let (trained, train_s) = match stand {
+            Stand::Finished => super::resume::finished(&run_dir)?,
+            Stand::Stopped(_) => (
+                train_run(cli, cfg, &run_dir, true, true)?,
+                t0.elapsed().as_secs_f64(),
+            ),
+            Stand::Fresh => (
+                train_run(cli, cfg, &run_dir, true, false)?,
+                t0.elapsed().as_secs_f64(),
+            ),
+        };
         let stats = eval_stats(
             cli,
             cfg,
@@ -144,7 +161,10 @@ pub fn reproduce(
     } else {
         jobs.iter().map(run).collect::<Result<_>>()
     }
-    .map_err(|e| super::experiment_stopped(e, "caql reproduce", &out.join("runs")))?;
+    .map_err(|e| {
+        let then = "the same caql reproduce with --resume goes on from them";
+        super::experiment_stopped(e, &out.join("runs"), then)
+    })?;
     pb.finish_and_clear();
     let mut rows = Vec::new();
     for (group, results) in jobs

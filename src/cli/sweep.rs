@@ -1,6 +1,7 @@
 //! `caql sweep`: seeds x scenarios x methods as separate run folders, run here in parallel
 //! or written as a Slurm job array, then tabled by `caql report` (`super::report`).
 
+use super::resume::Stand;
 use super::{Session, Usage, bar, interrupt};
 use anyhow::Result;
 use caql::config::Method;
@@ -84,9 +85,9 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
         let path = configs.join(format!("{}.toml", job.scenario.id));
         let dir = a.out.join(job.name());
         let state = if a.resume {
-            resume_state(&dir, &job.cfg)?
+            super::resume::state_of(&dir, &job.cfg)?
         } else {
-            State::Fresh
+            Stand::Fresh
         };
         let mut train = vec![
             exe.clone(),
@@ -98,7 +99,7 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
         eval.extend(["eval".into(), dir.display().to_string()]);
         let mut commands = Vec::new();
         match &state {
-            State::Fresh => {
+            Stand::Fresh => {
                 train.extend(["train".into(), path.display().to_string()]);
                 for kv in &job.overrides {
                     train.extend(["--set".into(), kv.clone()]);
@@ -107,14 +108,14 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
                 train.extend(["-o".into(), dir.display().to_string(), "--force".into()]);
                 commands.push(train);
             }
-            State::Stopped(set) => {
+            Stand::Stopped(set) => {
                 train.extend(["train".into(), "--resume".into(), dir.display().to_string()]);
                 for kv in set {
                     train.extend(["--set".into(), kv.clone()]);
                 }
                 commands.push(train);
             }
-            State::Finished => {}
+            Stand::Finished => {}
         }
         let mut evals = vec![(eval.clone(), "eval.json".to_string())];
         if job.method == Method::Caql {
@@ -126,7 +127,7 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
         }
         for (e, written) in evals {
             // A finished run keeps the evaluations it has: they were made on its own config.
-            if !(matches!(state, State::Finished) && dir.join(&written).exists()) {
+            if !(matches!(state, Stand::Finished) && dir.join(&written).exists()) {
                 commands.push(e);
             }
         }
@@ -255,92 +256,6 @@ pub fn sweep(cli: &Session, a: &SweepArgs) -> Result<()> {
         );
     }
     super::report::report(cli, &dirs, Some(&a.out.join("table1")))
-}
-
-/// Where a run folder of a sweep stands, for `--resume`.
-enum State {
-    /// Nothing to go on from: trained anew.
-    Fresh,
-    /// Stopped with a checkpoint: resumed, with these resumable keys set to the sweep's values.
-    Stopped(Vec<String>),
-    /// Trained: only its missing evaluations are made.
-    Finished,
-}
-
-/// Where `dir` stands against the sweep's config `cfg` for it. A run made with another config
-/// is refused, naming the first key that differs, rather than mixed into the table; of the
-/// keys a resumed run can take anew (`learn.transitions`, `eval.*`, ...), a stopped run is
-/// given the sweep's values and a finished one must already have them.
-fn resume_state(dir: &Path, cfg: &caql::config::Config) -> Result<State> {
-    let path = dir.join("config.toml");
-    let stopped = dir.join("checkpoint.bin").exists();
-    let finished = dir.join("params.bin").exists();
-    if !path.exists() || !(stopped || finished) {
-        return Ok(State::Fresh);
-    }
-    let run = caql::config::Config::load(Some(&path), &[])?;
-    let mut differ = Vec::new();
-    differing(
-        &toml::Value::try_from(&run)?,
-        &toml::Value::try_from(cfg)?,
-        "",
-        &mut differ,
-    );
-    let refuse = |key: &str, why: &str| -> Result<State> {
-        Err(Error::invalid(
-            path.display().to_string(),
-            format!("{key} {why}; run without --resume to start it over"),
-        )
-        .into())
-    };
-    let mut set = Vec::new();
-    for (key, value) in differ {
-        let Some(value) = value.filter(|_| super::resumable(&key)) else {
-            return refuse(&key, "differs from this sweep's");
-        };
-        if finished && (key == "learn.transitions" || key.starts_with("eval.")) {
-            return refuse(&key, "of the finished run differs from this sweep's");
-        }
-        set.push(format!("{key}={value}"));
-    }
-    // params.bin is written last, and then the checkpoint removed: with both, the run ended.
-    Ok(if finished {
-        State::Finished
-    } else {
-        State::Stopped(set)
-    })
-}
-
-/// The dotted keys whose values differ between `a` and `b`, with `b`'s value (`None`: the
-/// key is unset in `b`).
-fn differing(
-    a: &toml::Value,
-    b: &toml::Value,
-    prefix: &str,
-    out: &mut Vec<(String, Option<toml::Value>)>,
-) {
-    match (a, b) {
-        (toml::Value::Table(x), toml::Value::Table(y)) => {
-            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
-            keys.sort();
-            keys.dedup();
-            for k in keys {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                match (x.get(k), y.get(k)) {
-                    (Some(p), Some(q)) => differing(p, q, &key, out),
-                    (_, Some(q)) => out.push((key, Some(q.clone()))),
-                    (Some(_), None) => out.push((key, None)),
-                    (None, None) => {}
-                }
-            }
-        }
-        _ if a != b => out.push((prefix.to_string(), Some(b.clone()))),
-        _ => {}
-    }
 }
 
 /// How a run's command ended.

@@ -183,7 +183,11 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
     } else {
         learners.iter().map(run).collect::<Result<_>>()
     }
-    .map_err(|e| super::experiment_stopped(e, "caql teams", &a.out.join("runs")))?;
+    .map_err(|e| {
+        let then =
+            "caql teams starts over when run again (caql train --resume RUN goes on with one run)";
+        super::experiment_stopped(e, &a.out.join("runs"), then)
+    })?;
     pb.finish_and_clear();
     let doc = summary(
         &ids,

@@ -36,14 +36,14 @@ pub(crate) fn resumable(key: &str) -> bool {
 #[error("{0}")]
 pub(crate) struct Interrupted(pub(crate) String);
 
-/// An experiment of many runs (`what`, its runs under `runs`) stopped by a signal: says so for
-/// the whole, where one run's message would point at that run alone.
-pub(crate) fn experiment_stopped(e: anyhow::Error, what: &str, runs: &Path) -> anyhow::Error {
+/// An experiment of many runs (under `runs`) stopped by a signal: says so for the whole, and
+/// what running it again does (`then`), where one run's message would point at that run alone.
+pub(crate) fn experiment_stopped(e: anyhow::Error, runs: &Path, then: &str) -> anyhow::Error {
     if e.downcast_ref::<Interrupted>().is_none() {
         return e;
     }
     Interrupted(format!(
-        "interrupted: the runs under {} that were under way keep their checkpoints (caql train --resume RUN goes on with one); {what} starts over when run again",
+        "interrupted: the runs under {} that were under way keep their checkpoints; {then}",
         runs.display()
     ))
     .into()

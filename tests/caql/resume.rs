@@ -751,18 +751,23 @@ fn go_on_with_the_sweep(dir: &Path, runs: &[PathBuf]) {
 }
 
 /// `caql reproduce` stopped by a signal says so for the whole experiment, not as one run's
-/// resume hint, and exits 130.
+/// resume hint, and exits 130; `--resume` then goes on and gives the table of a run never
+/// stopped, figure for figure (only the training seconds differ).
 #[test]
-fn a_stopped_reproduce_says_what_stays() {
+fn a_stopped_reproduce_goes_on_with_resume() {
     let dir = scratch("reproduce-stop");
-    let out = dir.join("r");
-    let mut child = caql_cmd()
-        .args(["reproduce", "--quick", "--scenarios", "isr", "-o"])
-        .arg(&out)
+    let reproduce = |out: &Path| {
+        let mut c = caql_cmd();
+        c.args(["reproduce", "--quick", "--scenarios", "isr", "-o"])
+            .arg(out);
+        c
+    };
+    let (cut, whole) = (dir.join("cut"), dir.join("whole"));
+    let mut child = reproduce(&cut)
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    wait_for(&out.join("runs/isr-caql/config.toml"), &mut child);
+    wait_for(&cut.join("runs/isr-caql/config.toml"), &mut child);
     let ok = Command::new("sh")
         .args(["-c", &format!("kill -INT {}", child.id())])
         .status()
@@ -772,11 +777,44 @@ fn a_stopped_reproduce_says_what_stays() {
     let msg = String::from_utf8_lossy(&done.stderr);
     if done.status.code() == Some(130) {
         assert_eq!(msg.trim().lines().count(), 1, "{msg}");
-        assert!(msg.contains("caql reproduce starts over"), "{msg}");
+        assert!(msg.contains("with --resume goes on"), "{msg}");
         assert!(!msg.contains("go on with:"), "{msg}");
     } else {
         // Every run had ended before the signal.
         assert!(done.status.success(), "{msg}");
     }
+    assert_ran(&reproduce(&cut).arg("--resume").output().unwrap());
+    assert_ran(&reproduce(&whole).output().unwrap());
+    // The table's figures, less the seconds.
+    let figures = |d: &Path| {
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("table1.json")).unwrap()).unwrap();
+        strip_seconds(&mut v);
+        v
+    };
+    assert_eq!(figures(&cut), figures(&whole));
+    // Nothing left to do: every run is read back, none trained again.
+    let stamp = |d: &Path| {
+        std::fs::metadata(d.join("runs/isr-caql/params.bin"))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let before = stamp(&cut);
+    assert_ran(&reproduce(&cut).arg("--resume").output().unwrap());
+    assert_eq!(stamp(&cut), before, "a finished run was trained again");
+    assert_eq!(figures(&cut), figures(&whole));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Drops every key that holds seconds or a time from a table's JSON.
+fn strip_seconds(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.retain(|k, _| !(k.ends_with("_s") || k.contains("wall") || k.contains("seconds")));
+            m.values_mut().for_each(strip_seconds);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(strip_seconds),
+        _ => {}
+    }
 }
