@@ -160,6 +160,28 @@ fn wait_for(path: &Path, child: &mut std::process::Child) {
     }
 }
 
+/// Starts `cmd` (its error output kept), waits until every file of `ready` exists and then
+/// `settle` more, sends it `signal` through the shell's own kill (no procps needed), and
+/// returns its output.
+fn stop_when(
+    cmd: &mut Command,
+    ready: &[PathBuf],
+    settle: std::time::Duration,
+    signal: &str,
+) -> std::process::Output {
+    let mut child = cmd.stderr(std::process::Stdio::piped()).spawn().unwrap();
+    for f in ready {
+        wait_for(f, &mut child);
+    }
+    std::thread::sleep(settle);
+    let ok = Command::new("sh")
+        .args(["-c", &format!("kill -{signal} {}", child.id())])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    child.wait_with_output().unwrap()
+}
+
 /// Table I without its timings: the figures must not depend on how the jobs were spread.
 fn table_without_times(v: &mut serde_json::Value) {
     match v {
@@ -311,22 +333,16 @@ fn ctrl_c_then_resume_matches_an_uninterrupted_run() {
         .unwrap();
     assert!(st.success());
     let cut = dir.join("cut");
-    let mut child = caql_cmd()
-        .args(["train", "configs/isr.toml"])
-        .args(set)
-        .arg("-o")
-        .arg(&cut)
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_for(&cut.join("checkpoint.bin"), &mut child);
-    // The shell's own kill: no procps needed.
-    let ok = Command::new("sh")
-        .args(["-c", &format!("kill -INT {}", child.id())])
-        .status()
-        .unwrap();
-    assert!(ok.success());
-    let out = child.wait_with_output().unwrap();
+    let out = stop_when(
+        caql_cmd()
+            .args(["train", "configs/isr.toml"])
+            .args(set)
+            .arg("-o")
+            .arg(&cut),
+        &[cut.join("checkpoint.bin")],
+        std::time::Duration::ZERO,
+        "INT",
+    );
     let msg = String::from_utf8_lossy(&out.stderr);
     if out.status.code() == Some(130) {
         assert!(msg.contains("--resume"), "{msg}");
@@ -537,18 +553,14 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
 fn an_early_ctrl_c_still_writes_a_checkpoint() {
     let dir = scratch("early");
     let cut = dir.join("cut");
-    let child = caql_cmd()
-        .args(["train", "configs/cmu.toml", "-o"])
-        .arg(&cut)
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(300));
-    Command::new("sh")
-        .args(["-c", &format!("kill -INT {}", child.id())])
-        .status()
-        .unwrap();
-    let out = child.wait_with_output().unwrap();
+    let out = stop_when(
+        caql_cmd()
+            .args(["train", "configs/cmu.toml", "-o"])
+            .arg(&cut),
+        &[],
+        std::time::Duration::from_millis(300),
+        "INT",
+    );
     assert_eq!(
         out.status.code(),
         Some(130),
@@ -596,66 +608,75 @@ fn processes_naming(dir: &Path) -> Vec<u32> {
 #[test]
 fn a_stopped_sweep_leaves_checkpoints_and_no_trainer() {
     for (signal, code) in [("TERM", Some(143)), ("KILL", None)] {
-        let dir = scratch(&format!("sweep-{signal}"));
-        let mut child = caql_cmd()
+        // A trainer watches for signals before it writes its config. The stopped run of the
+        // TERM case must have logged a row (one step), which a resumed run keeps as it was: a
+        // machine slow enough to stop it before its first step is given longer.
+        for settle in [500, 2000, 8000] {
+            let dir = scratch(&format!("sweep-{signal}"));
+            let runs = [dir.join("isr-caql-s1"), dir.join("isr-no-coord-s1")];
+            stop_the_sweep(&dir, &runs, settle, signal, code);
+            let stopped_at = caql::checkpoint::read(&runs[0].join("checkpoint.bin"))
+                .unwrap()
+                .header
+                .transitions;
+            if code.is_some() && stopped_at == 0 && settle < 8000 {
+                continue;
+            }
+            if code.is_some() {
+                assert!(stopped_at > 0, "no step in 8 s");
+                go_on_with_the_sweep(&dir, &runs);
+            }
+            let _ = std::fs::remove_dir_all(&dir);
+            break;
+        }
+    }
+}
+
+/// Stops the sweep of `SWEEP` into `dir` with `signal`, `settle` ms after its trainers start,
+/// and checks what it leaves: the exit status `code`, one line, no trainer, checkpoints.
+fn stop_the_sweep(dir: &Path, runs: &[PathBuf], settle: u64, signal: &str, code: Option<i32>) {
+    let out = stop_when(
+        caql_cmd()
             .args(SWEEP)
-            .args([
-                // No periodic checkpoint: one there comes from the stop.
-                "--set",
-                "learn.transitions=100000000",
-                "--out",
-            ])
-            .arg(&dir)
-            .stderr(std::process::Stdio::piped())
-            .spawn()
+            // No periodic checkpoint: one there comes from the stop.
+            .args(["--set", "learn.transitions=100000000", "--out"])
+            .arg(dir),
+        &runs
+            .iter()
+            .map(|r| r.join("config.toml"))
+            .collect::<Vec<_>>(),
+        std::time::Duration::from_millis(settle),
+        signal,
+    );
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), code, "{signal}: {msg}");
+    if code.is_some() {
+        assert_eq!(msg.trim().lines().count(), 1, "{msg}");
+        assert!(
+            msg.contains("interrupted: 0 of 2 runs finished, 2 stopped part-way, 0 failed"),
+            "{msg}"
+        );
+    }
+    let t = std::time::Instant::now();
+    while !processes_naming(dir).is_empty() {
+        assert!(
+            t.elapsed().as_secs() < 60,
+            "{signal}: trainers outlived the sweep"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    for r in runs {
+        assert!(
+            r.join("checkpoint.bin").exists(),
+            "{signal}: {} has no checkpoint",
+            r.display()
+        );
+        let st = caql_cmd()
+            .args(["eval", "--set", "eval.trials=2"])
+            .arg(r.join("checkpoint.bin"))
+            .output()
             .unwrap();
-        let runs = [dir.join("isr-caql-s1"), dir.join("isr-no-coord-s1")];
-        // A trainer watches for signals before it writes its config.
-        for r in &runs {
-            wait_for(&r.join("config.toml"), &mut child);
-        }
-        // Long enough for the curve to hold rows, which a resumed run keeps as they were.
-        std::thread::sleep(std::time::Duration::from_millis(1000));
-        let ok = Command::new("sh")
-            .args(["-c", &format!("kill -{signal} {}", child.id())])
-            .status()
-            .unwrap();
-        assert!(ok.success());
-        let out = child.wait_with_output().unwrap();
-        let msg = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), code, "{signal}: {msg}");
-        if code.is_some() {
-            assert_eq!(msg.trim().lines().count(), 1, "{msg}");
-            assert!(
-                msg.contains("interrupted: 0 of 2 runs finished, 2 stopped part-way, 0 failed"),
-                "{msg}"
-            );
-        }
-        let t = std::time::Instant::now();
-        while !processes_naming(&dir).is_empty() {
-            assert!(
-                t.elapsed().as_secs() < 60,
-                "{signal}: trainers outlived the sweep"
-            );
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
-        for r in &runs {
-            assert!(
-                r.join("checkpoint.bin").exists(),
-                "{signal}: {} has no checkpoint",
-                r.display()
-            );
-            let st = caql_cmd()
-                .args(["eval", "--set", "eval.trials=2"])
-                .arg(r.join("checkpoint.bin"))
-                .output()
-                .unwrap();
-            assert_ran(&st);
-        }
-        if code.is_some() {
-            go_on_with_the_sweep(&dir, &runs);
-        }
-        let _ = std::fs::remove_dir_all(&dir);
+        assert_ran(&st);
     }
 }
 
@@ -677,7 +698,7 @@ const SWEEP: &[&str] = &[
     "--set",
     "eval.trials=20",
     "--set",
-    "learn.log_every=2000",
+    "learn.log_every=64",
 ];
 
 /// `caql sweep --resume` on the stopped sweep in `dir`: the stopped runs go on from their
@@ -713,7 +734,7 @@ fn go_on_with_the_sweep(dir: &Path, runs: &[PathBuf]) {
             .args(["train", "configs/isr.toml"])
             .args(["--set", "learn.method=\"caql\"", "--set", "learn.seed=1"])
             .args(["--set", "learn.envs=64", "--set", "eval.trials=20"])
-            .args(["--set", "learn.log_every=2000"])
+            .args(["--set", "learn.log_every=64"])
             .args(["--set", "learn.transitions=100000"])
             .arg("-o")
             .arg(&whole)
@@ -763,17 +784,12 @@ fn a_stopped_reproduce_goes_on_with_resume() {
         c
     };
     let (cut, whole) = (dir.join("cut"), dir.join("whole"));
-    let mut child = reproduce(&cut)
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_for(&cut.join("runs/isr-caql/config.toml"), &mut child);
-    let ok = Command::new("sh")
-        .args(["-c", &format!("kill -INT {}", child.id())])
-        .status()
-        .unwrap();
-    assert!(ok.success());
-    let done = child.wait_with_output().unwrap();
+    let done = stop_when(
+        &mut reproduce(&cut),
+        &[cut.join("runs/isr-caql/config.toml")],
+        std::time::Duration::ZERO,
+        "INT",
+    );
     let msg = String::from_utf8_lossy(&done.stderr);
     if done.status.code() == Some(130) {
         assert_eq!(msg.trim().lines().count(), 1, "{msg}");
