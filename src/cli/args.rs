@@ -189,6 +189,10 @@ pub(crate) enum Cmd {
         set: Vec<String>,
         #[arg(short, long, default_value = "results/teams")]
         out: PathBuf,
+        /// Go on with the runs already in `<out>/runs`: finished ones are read back (and
+        /// judged again), stopped ones resumed from their checkpoints, the rest trained.
+        #[arg(long)]
+        resume: bool,
     },
     /// Seeds x scenarios x methods: here in parallel, or as a Slurm job array (--slurm).
     Sweep {

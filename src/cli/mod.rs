@@ -199,6 +199,7 @@ fn dispatch(cli: &Session) -> Result<()> {
             quick,
             set,
             out,
+            resume,
         } => teams::teams(
             cli,
             &teams::TeamsArgs {
@@ -208,6 +209,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                 quick: *quick,
                 set: set.clone(),
                 out: out.clone(),
+                resume: *resume,
             },
         ),
         Cmd::Sweep {

@@ -2,6 +2,7 @@
 //! seed and partner rule X: CAQL+CAQL, X+X and CAQL+X each learn and are judged as they
 //! learnt; then CAQL+X and X+X are judged on CAQL+CAQL's own theta and history.
 
+use super::resume::{Stand, state_of};
 use super::{Session, bar_forced, device, eval_stats, train_run};
 use anyhow::Result;
 use caql::backend::device::Device;
@@ -29,6 +30,7 @@ pub struct TeamsArgs {
     pub quick: bool,
     pub set: Vec<String>,
     pub out: PathBuf,
+    pub resume: bool,
 }
 
 /// One team that learns: its config and run folder.
@@ -152,7 +154,17 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
         .collect();
     let run = |l: &Learner| -> Result<Judged> {
         let game = super::game_of(&l.cfg)?;
-        let trained = train_run(cli, &l.cfg, &l.dir(&a.out), true, false)?;
+        let dir = l.dir(&a.out);
+        let stand = if a.resume {
+            state_of(&dir, &l.cfg)?
+        } else {
+            Stand::Fresh
+        };
+        let trained = match stand {
+            Stand::Finished => super::resume::finished(&dir)?.0,
+            Stand::Stopped(_) => train_run(cli, &l.cfg, &dir, true, true)?,
+            Stand::Fresh => train_run(cli, &l.cfg, &dir, true, false)?,
+        };
         let judge = |team: &Team| {
             eval_stats(
                 cli,
@@ -184,8 +196,7 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
         learners.iter().map(run).collect::<Result<_>>()
     }
     .map_err(|e| {
-        let then =
-            "caql teams starts over when run again (caql train --resume RUN goes on with one run)";
+        let then = "the same caql teams with --resume goes on from them";
         super::experiment_stopped(e, &a.out.join("runs"), then)
     })?;
     pb.finish_and_clear();

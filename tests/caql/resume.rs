@@ -771,22 +771,31 @@ fn go_on_with_the_sweep(dir: &Path, runs: &[PathBuf]) {
     assert_eq!(stamp, modified, "a finished run was redone");
 }
 
-/// `caql reproduce` stopped by a signal says so for the whole experiment, not as one run's
-/// resume hint, and exits 130; `--resume` then goes on and gives the table of a run never
-/// stopped, figure for figure (only the training seconds differ).
+/// `caql reproduce` and `caql teams` stopped by a signal say so for the whole experiment, not
+/// as one run's resume hint, and exit 130; `--resume` then goes on and gives the table of an
+/// experiment never stopped, figure for figure (only the training seconds differ).
 #[test]
-fn a_stopped_reproduce_goes_on_with_resume() {
-    let dir = scratch("reproduce-stop");
-    let reproduce = |out: &Path| {
+fn a_stopped_experiment_goes_on_with_resume() {
+    let dir = scratch("experiment-stop");
+    let reproduce: &[&str] = &["reproduce", "--quick", "--scenarios", "isr", "-o"];
+    let teams: &[&str] = &["teams", "--quick", "--scenarios", "isr", "-o"];
+    stopped_then_resumed(&dir.join("r"), reproduce, "isr-caql", "table1.json");
+    stopped_then_resumed(&dir.join("t"), teams, "isr-caql+caql-s1", "teams.json");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The experiment `args` (its out folder last) into `dir`, stopped once the run `first`
+/// starts, then resumed, against one never stopped; `table` is its JSON table.
+fn stopped_then_resumed(dir: &Path, args: &[&str], first: &str, table: &str) {
+    let run = |out: &Path| {
         let mut c = caql_cmd();
-        c.args(["reproduce", "--quick", "--scenarios", "isr", "-o"])
-            .arg(out);
+        c.args(args).arg(out);
         c
     };
     let (cut, whole) = (dir.join("cut"), dir.join("whole"));
     let done = stop_when(
-        &mut reproduce(&cut),
-        &[cut.join("runs/isr-caql/config.toml")],
+        &mut run(&cut),
+        &[cut.join("runs").join(first).join("config.toml")],
         std::time::Duration::ZERO,
         "INT",
     );
@@ -799,28 +808,31 @@ fn a_stopped_reproduce_goes_on_with_resume() {
         // Every run had ended before the signal.
         assert!(done.status.success(), "{msg}");
     }
-    assert_ran(&reproduce(&cut).arg("--resume").output().unwrap());
-    assert_ran(&reproduce(&whole).output().unwrap());
+    assert_ran(&run(&cut).arg("--resume").output().unwrap());
+    assert_ran(&run(&whole).output().unwrap());
     // The table's figures, less the seconds.
     let figures = |d: &Path| {
         let mut v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join("table1.json")).unwrap()).unwrap();
+            serde_json::from_str(&std::fs::read_to_string(d.join(table)).unwrap()).unwrap();
         strip_seconds(&mut v);
         v
     };
-    assert_eq!(figures(&cut), figures(&whole));
+    assert_eq!(figures(&cut), figures(&whole), "{args:?}");
     // Nothing left to do: every run is read back, none trained again.
     let stamp = |d: &Path| {
-        std::fs::metadata(d.join("runs/isr-caql/params.bin"))
+        std::fs::metadata(d.join("runs").join(first).join("params.bin"))
             .unwrap()
             .modified()
             .unwrap()
     };
     let before = stamp(&cut);
-    assert_ran(&reproduce(&cut).arg("--resume").output().unwrap());
-    assert_eq!(stamp(&cut), before, "a finished run was trained again");
-    assert_eq!(figures(&cut), figures(&whole));
-    let _ = std::fs::remove_dir_all(&dir);
+    assert_ran(&run(&cut).arg("--resume").output().unwrap());
+    assert_eq!(
+        stamp(&cut),
+        before,
+        "{args:?}: a finished run was trained again"
+    );
+    assert_eq!(figures(&cut), figures(&whole), "{args:?}");
 }
 
 /// Drops every key that holds seconds or a time from a table's JSON.
