@@ -137,15 +137,29 @@ where
 
 /// A run folder's label ("MIT caql") and curve.
 pub fn read_run(dir: &Path) -> Result<(String, Vec<CurveRow>)> {
-    let meta_path = dir.join("run.json");
-    let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
-    let meta: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| Error::invalid(meta_path.display().to_string(), format!("not JSON: {e}")))?;
+    let (meta, rows) = run_record(dir)?;
     let label = format!(
         "{} {}",
         meta["map"].as_str().unwrap_or("?"),
         meta["method"].as_str().unwrap_or("?")
     );
+    let curve_path = dir.join("curve.csv");
+    if rows.is_empty() {
+        return Err(Error::invalid(
+            curve_path.display().to_string(),
+            "holds no rows: the run logged no point of its learning curve",
+        )
+        .into());
+    }
+    Ok((label, rows))
+}
+
+/// A run folder's run.json and its curve's rows (none for a run that logged none).
+pub fn run_record(dir: &Path) -> Result<(serde_json::Value, Vec<CurveRow>)> {
+    let meta_path = dir.join("run.json");
+    let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
+    let meta: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Error::invalid(meta_path.display().to_string(), format!("not JSON: {e}")))?;
     let curve_path = dir.join("curve.csv");
     let mut rd = csv::Reader::from_path(&curve_path)
         .map_err(|e| Error::invalid(curve_path.display().to_string(), e.to_string()))?;
@@ -158,14 +172,7 @@ pub fn read_run(dir: &Path) -> Result<(String, Vec<CurveRow>)> {
             )
         })?);
     }
-    if rows.is_empty() {
-        return Err(Error::invalid(
-            curve_path.display().to_string(),
-            "holds no rows: the run logged no point of its learning curve",
-        )
-        .into());
-    }
-    Ok((label, rows))
+    Ok((meta, rows))
 }
 
 pub fn plot(cli: &Session, runs: &[PathBuf], out: &Path) -> Result<()> {

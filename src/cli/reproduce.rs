@@ -2,8 +2,8 @@
 //! beside the paper's) and Figure 3 (total reward during learning, CAQL and No-Coord).
 
 use super::plot::{Series, draw_both};
-use super::resume::{Stand, state_of};
-use super::{Session, bar_forced, device, eval_stats, game_of, train_run};
+use super::resume::train_or_resume;
+use super::{Session, bar_forced, device, eval_stats, game_of};
 use anyhow::Result;
 use caql::backend::device::Device;
 use caql::config::Method;
@@ -90,23 +90,9 @@ pub fn reproduce(
         let game = game_of(cfg)?;
         let t0 = std::time::Instant::now();
         let run_dir = out.join("runs").join(job.name());
-        let stand = if resume {
-            state_of(&run_dir, cfg)?
-        } else {
-            Stand::Fresh
-        };
+        let (trained, read_back) = train_or_resume(cli, cfg, &run_dir, resume)?;
         // A resumed run's seconds are those of its last part.
-        let (trained, train_s) = match stand {
-            Stand::Finished => super::resume::finished(&run_dir)?,
-            Stand::Stopped(_) => (
-                train_run(cli, cfg, &run_dir, true, true)?,
-                t0.elapsed().as_secs_f64(),
-            ),
-            Stand::Fresh => (
-                train_run(cli, cfg, &run_dir, true, false)?,
-                t0.elapsed().as_secs_f64(),
-            ),
-        };
+        let train_s = read_back.unwrap_or_else(|| t0.elapsed().as_secs_f64());
         let stats = eval_stats(
             cli,
             cfg,

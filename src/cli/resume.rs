@@ -1,8 +1,9 @@
-//! `--resume` of the experiments (`caql sweep`, `caql reproduce`): where each run folder
+//! `--resume` of the experiments (`caql sweep`, `caql reproduce`, `caql teams`): where each run folder
 //! stands against the config the experiment would make it with, and a finished run read back.
 
 use anyhow::Result;
 use caql::error::Error;
+use caql::learn::train::Trained;
 use std::path::Path;
 
 /// Where a run folder stands against the config an experiment would make it with.
@@ -92,39 +93,46 @@ fn differing(
 }
 
 /// A finished run folder read back as training left it, with its training's wall seconds.
-pub(crate) fn finished(dir: &Path) -> Result<(caql::learn::train::Trained, f64)> {
-    let params = dir.join("params.bin");
+fn finished(dir: &Path) -> Result<(Trained, f64)> {
     let caql::checkpoint::Saved {
         header,
         theta,
         history,
         ..
-    } = caql::checkpoint::read(&params)?;
-    let path = dir.join("curve.jsonl");
-    let text = caql::error::read_text(&path)?;
-    let mut curve = Vec::new();
-    for (i, line) in text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-    {
-        curve.push(
-            serde_json::from_str(line).map_err(|e| {
-                Error::invalid(format!("{}:{}", path.display(), i + 1), e.to_string())
-            })?,
-        );
-    }
-    let path = dir.join("run.json");
-    let run: serde_json::Value = serde_json::from_str(&caql::error::read_text(&path)?)
-        .map_err(|e| Error::invalid(path.display().to_string(), format!("not JSON: {e}")))?;
-    let wall = run["wall_s"]
+    } = caql::checkpoint::read(&dir.join("params.bin"))?;
+    let (meta, curve) = super::plot::run_record(dir)?;
+    let wall = meta["wall_s"]
         .as_f64()
-        .ok_or_else(|| Error::invalid(path.display().to_string(), "no wall_s"))?;
-    let trained = caql::learn::train::Trained {
+        .ok_or_else(|| Error::invalid(dir.join("run.json").display().to_string(), "no wall_s"))?;
+    let trained = Trained {
         theta,
         history,
         curve,
         transitions: header.transitions,
     };
     Ok((trained, wall))
+}
+
+/// The run of `cfg` in `dir` for an experiment: trained, or with `resume` read back where it
+/// finished and resumed where it stopped. With it, the training's wall seconds where it was
+/// read back (those of its whole run); a run trained or resumed here is timed by the caller.
+pub(crate) fn train_or_resume(
+    cli: &super::Session,
+    cfg: &caql::config::Config,
+    dir: &Path,
+    resume: bool,
+) -> Result<(Trained, Option<f64>)> {
+    let stand = if resume {
+        state_of(dir, cfg)?
+    } else {
+        Stand::Fresh
+    };
+    Ok(match stand {
+        Stand::Finished => {
+            let (trained, wall) = finished(dir)?;
+            (trained, Some(wall))
+        }
+        Stand::Stopped(_) => (super::train_run(cli, cfg, dir, true, true)?, None),
+        Stand::Fresh => (super::train_run(cli, cfg, dir, true, false)?, None),
+    })
 }

@@ -2,8 +2,8 @@
 //! seed and partner rule X: CAQL+CAQL, X+X and CAQL+X each learn and are judged as they
 //! learnt; then CAQL+X and X+X are judged on CAQL+CAQL's own theta and history.
 
-use super::resume::{Stand, state_of};
-use super::{Session, bar_forced, device, eval_stats, train_run};
+use super::resume::train_or_resume;
+use super::{Session, bar_forced, device, eval_stats};
 use anyhow::Result;
 use caql::backend::device::Device;
 use caql::config::{Config, Rule, Team};
@@ -155,16 +155,7 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
     let run = |l: &Learner| -> Result<Judged> {
         let game = super::game_of(&l.cfg)?;
         let dir = l.dir(&a.out);
-        let stand = if a.resume {
-            state_of(&dir, &l.cfg)?
-        } else {
-            Stand::Fresh
-        };
-        let trained = match stand {
-            Stand::Finished => super::resume::finished(&dir)?.0,
-            Stand::Stopped(_) => train_run(cli, &l.cfg, &dir, true, true)?,
-            Stand::Fresh => train_run(cli, &l.cfg, &dir, true, false)?,
-        };
+        let (trained, _) = train_or_resume(cli, &l.cfg, &dir, a.resume)?;
         let judge = |team: &Team| {
             eval_stats(
                 cli,

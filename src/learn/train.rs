@@ -244,10 +244,9 @@ impl<'a> Trainer<'a> {
             beliefs: self.envs.backend.save_beliefs(),
             episode_steps: self.envs.episode_steps.clone(),
         };
-        let row = self.envs.initial_row.clone();
         let visits = (self.cfg.learn.alpha_by == crate::config::AlphaBy::Visits).then(|| {
             let mut v = self.envs.backend.visits();
-            if let Some(r) = &row {
+            if let Some(r) = &self.envs.initial_row {
                 v.extend_from_slice(&r.visits);
             }
             v

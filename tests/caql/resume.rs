@@ -70,48 +70,23 @@ fn a_resumed_run_ends_bit_identical() {
             let saved = caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
             if alpha_by == AlphaBy::Visits {
                 // Without the counts the run could not go on as it was: refused, not guessed.
-                let e = Trainer::resume(
-                    &c,
-                    &g,
-                    &Device::Cpu,
-                    &saved.theta,
-                    None,
-                    saved.history.clone(),
-                    saved.header.resume.clone().unwrap(),
-                )
-                .err()
-                .expect("no counts, no resume")
-                .to_string();
+                let e = resume(&c, &g, &saved, None)
+                    .err()
+                    .expect("no counts, no resume")
+                    .to_string();
                 assert!(e.contains("learn.alpha_by"), "{e}");
             }
             if row {
                 // A run started with the row goes on with it, or not at all.
                 let mut without = c.clone();
                 without.learn.initial_row = false;
-                let e = Trainer::resume(
-                    &without,
-                    &g,
-                    &Device::Cpu,
-                    &saved.theta,
-                    saved.visits.as_deref(),
-                    saved.history.clone(),
-                    saved.header.resume.clone().unwrap(),
-                )
-                .err()
-                .expect("a row the config does not expect")
-                .to_string();
+                let e = resume(&without, &g, &saved, saved.visits.as_deref())
+                    .err()
+                    .expect("a row the config does not expect")
+                    .to_string();
                 assert!(e.contains("learn.initial_row"), "{e}");
             }
-            let mut second = Trainer::resume(
-                &c,
-                &g,
-                &Device::Cpu,
-                &saved.theta,
-                saved.visits.as_deref(),
-                saved.history,
-                saved.header.resume.unwrap(),
-            )
-            .unwrap();
+            let mut second = resume(&c, &g, &saved, saved.visits.as_deref()).unwrap();
             second
                 .run(c.learn.transitions, &mut |_, _| {}, &|| false)
                 .unwrap();
@@ -133,6 +108,24 @@ fn a_resumed_run_ends_bit_identical() {
             );
         }
     }
+}
+
+/// `Trainer::resume` from a decoded checkpoint, with `cfg` and the counts `visits`.
+fn resume<'a>(
+    cfg: &'a Config,
+    g: &std::sync::Arc<caql::model::team::TeamGame>,
+    saved: &caql::checkpoint::Saved,
+    visits: Option<&[f32]>,
+) -> caql::error::Result<Trainer<'a>> {
+    Trainer::resume(
+        cfg,
+        g,
+        &Device::Cpu,
+        &saved.theta,
+        visits,
+        saved.history.clone(),
+        saved.header.resume.clone().unwrap(),
+    )
 }
 
 fn scratch(name: &str) -> PathBuf {
