@@ -1,161 +1,13 @@
-//! A reader for Tony Cassandra's `.POMDP` text format.
-//!
-//! The whole format is read: header lines in any order (before the first entry that needs
-//! them), counts or name lists, every `start` form, `T`/`O`/`R` entries in single-entry, row
-//! and matrix forms with `*` wildcards, the `uniform`, `identity` and `reset` keywords, `#`
-//! comments, and later entries overriding earlier ones. Transition and observation tables are
-//! dense (their size is checked before allocation); rewards are kept as the ordered list of
-//! their rules, since the last matching rule wins and a dense `A x S x S x O` table would be
-//! large for no use here. Every error names the file, line and column.
+//! The parser: header lines, name lists and the start belief, the tables' allocation once
+//! their sizes are known, and the final check that every row sums to 1. The `T`/`O`/`R`
+//! entries are in `entries`.
 
+mod entries;
+
+use super::lex::{KEYWORDS, Tok, Token, as_number, tokenize};
+use super::{MAX_TABLE_BYTES, Pomdp, ROW_TOLERANCE, RewardRule, Values};
 use crate::error::{Error, Result, Span};
 use std::path::{Path, PathBuf};
-
-/// Largest dense table this reader allocates (T plus O, f64).
-const MAX_TABLE_BYTES: u128 = 2 << 30;
-const ROW_TOLERANCE: f64 = 1e-5;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Values {
-    Reward,
-    Cost,
-}
-
-/// One `R:` rule; `None` is the `*` wildcard.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RewardRule {
-    pub action: Option<usize>,
-    pub start: Option<usize>,
-    pub end: Option<usize>,
-    pub obs: Option<usize>,
-    pub value: f64,
-}
-
-#[derive(Debug, Clone)]
-pub struct Pomdp {
-    pub discount: f64,
-    pub values: Values,
-    pub state_names: Vec<String>,
-    pub action_names: Vec<String>,
-    pub obs_names: Vec<String>,
-    pub start: Vec<f64>,
-    /// `t[(a * S + s) * S + s2]`
-    pub t: Vec<f64>,
-    /// `o[(a * S + s2) * O + o]`
-    pub o: Vec<f64>,
-    pub rewards: Vec<RewardRule>,
-}
-
-impl Pomdp {
-    pub fn states(&self) -> usize {
-        self.state_names.len()
-    }
-    pub fn actions(&self) -> usize {
-        self.action_names.len()
-    }
-    pub fn observations(&self) -> usize {
-        self.obs_names.len()
-    }
-    pub fn trans(&self, a: usize, s: usize, s2: usize) -> f64 {
-        let n = self.states();
-        self.t[(a * n + s) * n + s2]
-    }
-    pub fn obs(&self, a: usize, s2: usize, o: usize) -> f64 {
-        self.o[(a * self.states() + s2) * self.observations() + o]
-    }
-    /// The reward of a transition, as a reward (costs are negated); the last matching rule wins.
-    pub fn reward(&self, a: usize, s: usize, s2: usize, o: usize) -> f64 {
-        let hit = |r: &Option<usize>, v: usize| r.is_none_or(|x| x == v);
-        let v = self
-            .rewards
-            .iter()
-            .rev()
-            .find(|r| hit(&r.action, a) && hit(&r.start, s) && hit(&r.end, s2) && hit(&r.obs, o))
-            .map_or(0.0, |r| r.value);
-        match self.values {
-            Values::Reward => v,
-            Values::Cost => -v,
-        }
-    }
-
-    pub fn read(path: &Path) -> Result<Pomdp> {
-        let text = crate::error::read_text(path)?;
-        Pomdp::parse(&text, path)
-    }
-
-    pub fn parse(text: &str, file: &Path) -> Result<Pomdp> {
-        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-        Parser::new(text, file).run()
-    }
-}
-
-#[derive(Debug, Clone, PartialEq)]
-enum Tok<'a> {
-    Colon,
-    Word(&'a str),
-}
-
-struct Token<'a> {
-    tok: Tok<'a>,
-    line: usize,
-    col: usize,
-}
-
-fn tokenize(text: &str) -> Vec<Token<'_>> {
-    let mut out = Vec::new();
-    for (ln, line) in text.lines().enumerate() {
-        let line = match line.find('#') {
-            Some(i) => &line[..i],
-            None => line,
-        };
-        let bytes = line.as_bytes();
-        let mut i = 0;
-        while i < bytes.len() {
-            let c = bytes[i];
-            if c.is_ascii_whitespace() {
-                i += 1;
-            } else if c == b':' {
-                out.push(Token {
-                    tok: Tok::Colon,
-                    line: ln + 1,
-                    col: i + 1,
-                });
-                i += 1;
-            } else {
-                let start = i;
-                while i < bytes.len() && !bytes[i].is_ascii_whitespace() && bytes[i] != b':' {
-                    i += 1;
-                }
-                out.push(Token {
-                    tok: Tok::Word(&line[start..i]),
-                    line: ln + 1,
-                    col: start + 1,
-                });
-            }
-        }
-    }
-    out
-}
-
-fn as_number(w: &str) -> Option<f64> {
-    let first = w.as_bytes()[0];
-    if !(first.is_ascii_digit() || first == b'-' || first == b'+' || first == b'.') {
-        return None;
-    }
-    w.parse::<f64>().ok().filter(|v| v.is_finite())
-}
-
-const KEYWORDS: [&str; 9] = [
-    "discount",
-    "values",
-    "states",
-    "actions",
-    "observations",
-    "start",
-    "T",
-    "O",
-    "R",
-];
 
 /// A declared list: a count (names are the indices) or the names, so that a count costs nothing
 /// until the tables' size has been checked.
@@ -195,7 +47,7 @@ impl Names {
 /// A reference to a state, action or observation: an index or `*`.
 type Pick = Option<usize>;
 
-struct Parser<'a> {
+pub(super) struct Parser<'a> {
     toks: Vec<Token<'a>>,
     pos: usize,
     file: PathBuf,
@@ -215,7 +67,7 @@ struct Parser<'a> {
 }
 
 impl<'a> Parser<'a> {
-    fn new(text: &'a str, file: &Path) -> Self {
+    pub(super) fn new(text: &'a str, file: &Path) -> Self {
         Parser {
             toks: tokenize(text),
             pos: 0,
@@ -305,7 +157,7 @@ impl<'a> Parser<'a> {
         matches!(self.peek(), Some(Tok::Word(w)) if as_number(w).is_some())
     }
 
-    fn run(mut self) -> Result<Pomdp> {
+    pub(super) fn run(mut self) -> Result<Pomdp> {
         while let Some(tok) = self.peek() {
             let (line, col) = self.here();
             let key = match tok {
@@ -630,217 +482,6 @@ impl<'a> Parser<'a> {
             return Err(self.err_at(line, col, format!("probability {p} is outside [0, 1]")));
         }
         Ok(p)
-    }
-
-    fn trans_entry(&mut self) -> Result<()> {
-        let at = self.here();
-        let (n, na) = (self.n_states(), self.n_actions());
-        let a = self.pick("action", true)?;
-        if !matches!(self.peek(), Some(Tok::Colon)) {
-            // T: a  followed by a matrix, 'uniform' or 'identity', written in place: a
-            // temporary n x n matrix would double the memory of a large model.
-            let form = match self.peek() {
-                Some(Tok::Word(w @ ("uniform" | "identity"))) => {
-                    let w = *w;
-                    self.pos += 1;
-                    w
-                }
-                _ => "",
-            };
-            let m = if form.is_empty() {
-                self.prob_list(n * n, "transition matrix")?
-            } else {
-                Vec::new()
-            };
-            for a in Self::expand(a, na) {
-                for s in 0..n {
-                    let row = &mut self.t[(a * n + s) * n..(a * n + s + 1) * n];
-                    match form {
-                        "uniform" => row.fill(1.0 / n as f64),
-                        "identity" => {
-                            row.fill(0.0);
-                            row[s] = 1.0;
-                        }
-                        _ => row.copy_from_slice(&m[s * n..(s + 1) * n]),
-                    }
-                    self.mark_t(a, s, at);
-                }
-            }
-            return Ok(());
-        }
-        self.colon()?;
-        let s = self.pick("start state", true)?;
-        if !matches!(self.peek(), Some(Tok::Colon)) {
-            let row: Vec<f64> = match self.peek() {
-                Some(Tok::Word("uniform")) => {
-                    self.pos += 1;
-                    vec![1.0 / n as f64; n]
-                }
-                Some(Tok::Word("reset")) => {
-                    self.pos += 1;
-                    match &self.start {
-                        Some(b) => b.clone(),
-                        None => vec![1.0 / n as f64; n],
-                    }
-                }
-                _ => self.prob_list(n, "transition row")?,
-            };
-            for a in Self::expand(a, na) {
-                for s in Self::expand(s, n) {
-                    self.t[(a * n + s) * n..(a * n + s + 1) * n].copy_from_slice(&row);
-                    self.mark_t(a, s, at);
-                }
-            }
-            return Ok(());
-        }
-        self.colon()?;
-        let s2 = self.pick("end state", true)?;
-        self.no_colon_before_probability("T")?;
-        let p = self.prob("a probability")?;
-        for a in Self::expand(a, na) {
-            for s in Self::expand(s, n) {
-                for s2 in Self::expand(s2, n) {
-                    self.t[(a * n + s) * n + s2] = p;
-                }
-                self.mark_t(a, s, at);
-            }
-        }
-        Ok(())
-    }
-
-    fn prob_list(&mut self, n: usize, what: &str) -> Result<Vec<f64>> {
-        (0..n)
-            .map(|i| {
-                let (line, col) = self.here();
-                let p = self.number(&format!("{what} entry {} of {n}", i + 1))?;
-                if !(0.0..=1.0 + ROW_TOLERANCE).contains(&p) {
-                    return Err(self.err_at(
-                        line,
-                        col,
-                        format!("probability {p} is outside [0, 1]"),
-                    ));
-                }
-                Ok(p)
-            })
-            .collect()
-    }
-
-    fn obs_entry(&mut self) -> Result<()> {
-        let at = self.here();
-        let (n, na, no) = (self.n_states(), self.n_actions(), self.n_obs());
-        let a = self.pick("action", true)?;
-        if !matches!(self.peek(), Some(Tok::Colon)) {
-            let uniform = match self.peek() {
-                Some(Tok::Word("uniform")) => {
-                    self.pos += 1;
-                    true
-                }
-                Some(Tok::Word(w @ ("identity" | "reset"))) => {
-                    return Err(self.err(format!("'{w}' is not defined for an observation matrix")));
-                }
-                _ => false,
-            };
-            let m = if uniform {
-                Vec::new()
-            } else {
-                self.prob_list(n * no, "observation matrix")?
-            };
-            for a in Self::expand(a, na) {
-                for s2 in 0..n {
-                    let row = &mut self.o[(a * n + s2) * no..(a * n + s2 + 1) * no];
-                    if uniform {
-                        row.fill(1.0 / no as f64);
-                    } else {
-                        row.copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
-                    }
-                    self.mark_o(a, s2, at);
-                }
-            }
-            return Ok(());
-        }
-        self.colon()?;
-        let s2 = self.pick("end state", true)?;
-        if !matches!(self.peek(), Some(Tok::Colon)) {
-            let row: Vec<f64> = match self.peek() {
-                Some(Tok::Word("uniform")) => {
-                    self.pos += 1;
-                    vec![1.0 / no as f64; no]
-                }
-                Some(Tok::Word(w @ ("identity" | "reset"))) => {
-                    return Err(self.err(format!("'{w}' is not defined for an observation row")));
-                }
-                _ => self.prob_list(no, "observation row")?,
-            };
-            for a in Self::expand(a, na) {
-                for s2 in Self::expand(s2, n) {
-                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no].copy_from_slice(&row);
-                    self.mark_o(a, s2, at);
-                }
-            }
-            return Ok(());
-        }
-        self.colon()?;
-        let ob = self.pick("observation", true)?;
-        self.no_colon_before_probability("O")?;
-        let p = self.prob("a probability")?;
-        for a in Self::expand(a, na) {
-            for s2 in Self::expand(s2, n) {
-                for o in Self::expand(ob, no) {
-                    self.o[(a * n + s2) * no + o] = p;
-                }
-                self.mark_o(a, s2, at);
-            }
-        }
-        Ok(())
-    }
-
-    fn reward_entry(&mut self) -> Result<()> {
-        let (n, no) = (self.n_states(), self.n_obs());
-        let action = self.pick("action", true)?;
-        self.colon()?;
-        let start = self.pick("start state", true)?;
-        if !matches!(self.peek(), Some(Tok::Colon)) {
-            // R: a : s  followed by an (end state x observation) matrix.
-            let m = self.numbers(n * no, "reward matrix")?;
-            for s2 in 0..n {
-                for o in 0..no {
-                    self.rewards.push(RewardRule {
-                        action,
-                        start,
-                        end: Some(s2),
-                        obs: Some(o),
-                        value: m[s2 * no + o],
-                    });
-                }
-            }
-            return Ok(());
-        }
-        self.colon()?;
-        let end = self.pick("end state", true)?;
-        if !matches!(self.peek(), Some(Tok::Colon)) {
-            let row = self.numbers(no, "reward row")?;
-            for (o, &value) in row.iter().enumerate() {
-                self.rewards.push(RewardRule {
-                    action,
-                    start,
-                    end,
-                    obs: Some(o),
-                    value,
-                });
-            }
-            return Ok(());
-        }
-        self.colon()?;
-        let obs = self.pick("observation", true)?;
-        let value = self.number("a reward")?;
-        self.rewards.push(RewardRule {
-            action,
-            start,
-            end,
-            obs,
-            value,
-        });
-        Ok(())
     }
 
     fn finish(self) -> Result<Pomdp> {
