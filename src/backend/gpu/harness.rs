@@ -2,7 +2,7 @@
 //! tests and the per-kernel timings of `caql bench`. Unlike the backend, it makes its
 //! pipeline and buffers per call.
 
-use super::backend::{bind, kernel, staging};
+use super::resources::{bind, kernel, staging};
 use super::{Access, Gpu, KernelSpec};
 use wgpu::util::DeviceExt;
 

@@ -7,6 +7,7 @@
 //! a test reflects every shader with naga and checks the two agree.
 
 pub mod backend;
+mod resources;
 
 use crate::error::{Error, Result};
 use crate::kernels::layout::{Params, VG_BLOCK, wgsl_constants};
