@@ -466,15 +466,6 @@ impl<'a> Parser<'a> {
         }
     }
 
-    fn mark_t(&mut self, a: usize, s: usize, at: (usize, usize)) {
-        let k = a * self.n_states() + s;
-        self.t_where[k].get_or_insert(at);
-    }
-    fn mark_o(&mut self, a: usize, s2: usize, at: (usize, usize)) {
-        let k = a * self.n_states() + s2;
-        self.o_where[k].get_or_insert(at);
-    }
-
     fn prob(&mut self, what: &str) -> Result<f64> {
         let (line, col) = self.here();
         let p = self.number(what)?;

@@ -1,11 +1,70 @@
 //! The `T`, `O` and `R` entries in their single-entry, row and matrix forms.
 
-use super::Parser;
+use super::{Parser, Pick};
 use crate::error::Result;
 use crate::model::pomdp::lex::Tok;
 use crate::model::pomdp::{ROW_TOLERANCE, RewardRule};
 
+/// The table an entry writes: a T row is (action, start state) over the end states, an O row
+/// (action, end state) over the observations.
+#[derive(Clone, Copy)]
+enum Table {
+    T,
+    O,
+}
+
 impl Parser<'_> {
+    /// Row (a, s) of `table`.
+    fn row_mut(&mut self, table: Table, a: usize, s: usize) -> &mut [f64] {
+        let (n, no) = (self.n_states(), self.n_obs());
+        let k = a * n + s;
+        let (rows, width) = match table {
+            Table::T => (&mut self.t, n),
+            Table::O => (&mut self.o, no),
+        };
+        &mut rows[k * width..(k + 1) * width]
+    }
+
+    /// Records where row (a, s) of `table` was first written, for its row-sum error.
+    fn mark(&mut self, table: Table, a: usize, s: usize, at: (usize, usize)) {
+        let k = a * self.n_states() + s;
+        let first = match table {
+            Table::T => &mut self.t_where[k],
+            Table::O => &mut self.o_where[k],
+        };
+        first.get_or_insert(at);
+    }
+
+    /// Sets the rows (a, s), either of which may be every one (`*`), to `row`.
+    fn fill_rows(&mut self, table: Table, a: Pick, s: Pick, row: &[f64], at: (usize, usize)) {
+        for a in Self::expand(a, self.n_actions()) {
+            for s in Self::expand(s, self.n_states()) {
+                self.row_mut(table, a, s).copy_from_slice(row);
+                self.mark(table, a, s, at);
+            }
+        }
+    }
+
+    /// Sets entry `col` of the rows (a, s), any of them every one (`*`), to `p`.
+    fn fill_entries(
+        &mut self,
+        table: Table,
+        a: Pick,
+        s: Pick,
+        col: Pick,
+        p: f64,
+        at: (usize, usize),
+    ) {
+        for a in Self::expand(a, self.n_actions()) {
+            for s in Self::expand(s, self.n_states()) {
+                let row = self.row_mut(table, a, s);
+                let width = row.len();
+                row[Self::expand(col, width)].fill(p);
+                self.mark(table, a, s, at);
+            }
+        }
+    }
+
     pub(super) fn trans_entry(&mut self) -> Result<()> {
         let at = self.here();
         let (n, na) = (self.n_states(), self.n_actions());
@@ -37,7 +96,7 @@ impl Parser<'_> {
                         }
                         _ => row.copy_from_slice(&m[s * n..(s + 1) * n]),
                     }
-                    self.mark_t(a, s, at);
+                    self.mark(Table::T, a, s, at);
                 }
             }
             return Ok(());
@@ -59,26 +118,14 @@ impl Parser<'_> {
                 }
                 _ => self.prob_list(n, "transition row")?,
             };
-            for a in Self::expand(a, na) {
-                for s in Self::expand(s, n) {
-                    self.t[(a * n + s) * n..(a * n + s + 1) * n].copy_from_slice(&row);
-                    self.mark_t(a, s, at);
-                }
-            }
+            self.fill_rows(Table::T, a, s, &row, at);
             return Ok(());
         }
         self.colon()?;
         let s2 = self.pick("end state", true)?;
         self.no_colon_before_probability("T")?;
         let p = self.prob("a probability")?;
-        for a in Self::expand(a, na) {
-            for s in Self::expand(s, n) {
-                for s2 in Self::expand(s2, n) {
-                    self.t[(a * n + s) * n + s2] = p;
-                }
-                self.mark_t(a, s, at);
-            }
-        }
+        self.fill_entries(Table::T, a, s, s2, p, at);
         Ok(())
     }
 
@@ -127,7 +174,7 @@ impl Parser<'_> {
                     } else {
                         row.copy_from_slice(&m[s2 * no..(s2 + 1) * no]);
                     }
-                    self.mark_o(a, s2, at);
+                    self.mark(Table::O, a, s2, at);
                 }
             }
             return Ok(());
@@ -145,26 +192,14 @@ impl Parser<'_> {
                 }
                 _ => self.prob_list(no, "observation row")?,
             };
-            for a in Self::expand(a, na) {
-                for s2 in Self::expand(s2, n) {
-                    self.o[(a * n + s2) * no..(a * n + s2 + 1) * no].copy_from_slice(&row);
-                    self.mark_o(a, s2, at);
-                }
-            }
+            self.fill_rows(Table::O, a, s2, &row, at);
             return Ok(());
         }
         self.colon()?;
         let ob = self.pick("observation", true)?;
         self.no_colon_before_probability("O")?;
         let p = self.prob("a probability")?;
-        for a in Self::expand(a, na) {
-            for s2 in Self::expand(s2, n) {
-                for o in Self::expand(ob, no) {
-                    self.o[(a * n + s2) * no + o] = p;
-                }
-                self.mark_o(a, s2, at);
-            }
-        }
+        self.fill_entries(Table::O, a, s2, ob, p, at);
         Ok(())
     }
 
