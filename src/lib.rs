@@ -20,4 +20,5 @@ pub mod rng;
 pub mod runs;
 pub mod scenario;
 pub mod scratch;
+pub mod temp_file;
 pub mod trace;

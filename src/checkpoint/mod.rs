@@ -121,6 +121,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     tmp_name.push(name);
     tmp_name.push(format!(".{}.{n}.tmp", std::process::id()));
     let tmp = path.with_file_name(tmp_name);
+    // Removed by a signal that ends the process before the rename.
+    let _watched = crate::temp_file::watch(&tmp);
     let written = (|| {
         let mut f = std::fs::OpenOptions::new()
             .write(true)

@@ -28,8 +28,47 @@ extern "C" fn on_signal(sig: libc::c_int, info: *mut libc::siginfo_t, _: *mut li
     if sweep != 0 && from == sweep {
         return;
     }
-    // SAFETY: `_exit` is async-signal-safe.
-    unsafe { libc::_exit(128 + sig) };
+    end(sig);
+}
+
+/// Removes the files being written, says why in one line, and ends the process with 128 + the
+/// signal's number. Async-signal-safe: `unlink`, `write` and `_exit` only.
+fn end(sig: libc::c_int) -> ! {
+    caql::temp_file::remove_all();
+    let line: &[u8] = match sig {
+        libc::SIGINT => b"caql: stopped by Ctrl-C (SIGINT); no half-written file is left\n",
+        _ => b"caql: stopped by SIGTERM; no half-written file is left\n",
+    };
+    // SAFETY: `write` and `_exit` are async-signal-safe; the line is static.
+    unsafe {
+        libc::write(2, line.as_ptr().cast(), line.len());
+        libc::_exit(128 + sig)
+    }
+}
+
+extern "C" fn on_signal_end(sig: libc::c_int) {
+    end(sig);
+}
+
+/// For every command until one that stops between steps installs its own (`watch`): Ctrl-C or
+/// SIGTERM ends the process at once, without the files it was writing under their temporary
+/// names. A signal ignored when caql started (a shell's background job) stays ignored.
+pub fn end_on_signals() {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only calls async-signal-safe functions (`end`); the old action
+        // is read into a zeroed struct of the right type.
+        unsafe {
+            let mut old: libc::sigaction = std::mem::zeroed();
+            libc::sigaction(sig, std::ptr::null(), &mut old);
+            if old.sa_sigaction == libc::SIG_IGN {
+                continue;
+            }
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = on_signal_end as extern "C" fn(libc::c_int) as libc::sighandler_t;
+            libc::sigemptyset(&mut action.sa_mask);
+            libc::sigaction(sig, &action, std::ptr::null_mut());
+        }
+    }
 }
 
 /// Installs the handlers (once; later calls do nothing).

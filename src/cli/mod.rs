@@ -6,6 +6,7 @@ mod bench;
 mod eval;
 mod import;
 mod interrupt;
+mod output;
 mod plot;
 mod quality;
 mod render;
@@ -48,6 +49,7 @@ pub(crate) use train::{
 
 /// Runs the command; `Err` carries the message and the exit code.
 pub fn run(args: Cli) -> std::result::Result<(), (String, i32)> {
+    interrupt::end_on_signals();
     let cli = Session::new(args);
     if let Some(n) = cli.threads {
         let cores = std::thread::available_parallelism().map_or(1, |c| c.get());

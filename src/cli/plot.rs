@@ -71,18 +71,23 @@ pub fn draw_both(stem: &Path, title: &str, series: &[Series]) -> Result<()> {
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
     caql::picture::fonts();
+    // Each written whole or not at all (`via_temp`, `write_atomic`).
+    super::output::via_temp(&png, |tmp| {
+        draw(
+            BitMapBackend::new(tmp, (800, 500)).into_drawing_area(),
+            title,
+            series,
+        )
+        .map_err(|e| e.to_string())
+    })?;
+    let mut text = String::new();
     draw(
-        BitMapBackend::new(&png, (800, 500)).into_drawing_area(),
-        title,
-        series,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
-    draw(
-        SVGBackend::new(&svg, (800, 500)).into_drawing_area(),
+        SVGBackend::with_string(&mut text, (800, 500)).into_drawing_area(),
         title,
         series,
     )
     .map_err(|e| anyhow::anyhow!("{}: {e}", svg.display()))?;
+    caql::checkpoint::write_atomic(&svg, text.as_bytes())?;
     Ok(())
 }
 

@@ -1,6 +1,7 @@
 //! `caql render`: a trace drawn as a still (.svg, .png), an animation (.gif) or a page (.html).
 
 use super::Session;
+use super::output::via_temp;
 use anyhow::Result;
 use caql::error::Error;
 use caql::model::map::Map;
@@ -82,33 +83,6 @@ fn check(
         }
     }
     Ok(())
-}
-
-/// Draws through a hidden file beside `out`, renamed into place when whole.
-fn via_temp(out: &Path, draw: impl FnOnce(&Path) -> std::result::Result<(), String>) -> Result<()> {
-    let dir = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let ext = out
-        .extension()
-        .map(|e| e.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.{}.tmp.{ext}", std::process::id()));
-    match draw(&tmp) {
-        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            Error::io(out, e).into()
-        }),
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(Error::invalid(out.display().to_string(), e).into())
-        }
-    }
 }
 
 pub fn render(

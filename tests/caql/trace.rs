@@ -458,3 +458,72 @@ fn a_frozen_evaluation_gives_each_trial_the_same_outcome_in_any_batch() {
         assert_eq!(s.first_step_collisions, stats[0].first_step_collisions);
     }
 }
+
+/// A render, a plot or any command stopped by Ctrl-C or SIGTERM while it writes ends at once
+/// with 128 + the signal's number and one line, and leaves neither its hidden temporary file nor
+/// a part of its output.
+#[test]
+fn a_stopped_render_leaves_no_file() {
+    let dir = scratch("render-stopped");
+    // A barely trained team fails its trials, so the trial drawn runs the whole horizon and
+    // its animation takes seconds to encode.
+    let run = dir.join("run");
+    let (code, _, err) = caql_bin(&[
+        "train",
+        "configs/isr.toml",
+        "-o",
+        run.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "learn.transitions=200",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let trace = dir.join("t.jsonl");
+    let (code, _, err) = caql_bin(&[
+        "trace",
+        run.to_str().unwrap(),
+        "--trials",
+        "1",
+        "-o",
+        trace.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for (signal, status) in [("INT", 130), ("TERM", 143)] {
+        let out = dir.join(format!("a-{signal}.gif"));
+        let mut child = Command::new(env!("CARGO_BIN_EXE_caql"))
+            .args(["--quiet", "render", trace.to_str().unwrap(), "-o"])
+            .arg(&out)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let hidden = || {
+            std::fs::read_dir(&dir)
+                .unwrap()
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&format!(".a-{signal}.gif.")))
+                .collect::<Vec<_>>()
+        };
+        let t = std::time::Instant::now();
+        while hidden().is_empty() {
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "the render ended before it began to write"
+            );
+            assert!(t.elapsed().as_secs() < 60, "no temporary file after 60 s");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let sent = Command::new("sh")
+            .args(["-c", &format!("kill -{signal} {}", child.id())])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let done = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&done.stderr);
+        assert_eq!(done.status.code(), Some(status), "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+        assert!(err.contains("stopped by"), "{err}");
+        assert_eq!(hidden(), Vec::<String>::new(), "a temporary file was left");
+        assert!(!out.exists(), "a part of the animation was left");
+    }
+}
