@@ -165,30 +165,30 @@ use super::cli::{caql as caql_bin, scratch};
 
 /// A short ISR* run and a trace of its first two trials.
 fn traced(dir: &Path) -> PathBuf {
+    trace_of(
+        dir,
+        &["learn.transitions=4000", "learn.envs=8"],
+        &["--trials", "2", "--set", "eval.horizon=12"],
+    )
+}
+
+/// An ISR* run trained with `sets` (`--set` each), then traced with `trace_args`.
+fn trace_of(dir: &Path, sets: &[&str], trace_args: &[&str]) -> PathBuf {
     let run = dir.join("run");
-    let (code, _, err) = caql_bin(&[
+    let mut train = vec![
         "train",
         "configs/isr.toml",
         "-o",
         run.to_str().unwrap(),
         "--quiet",
-        "--set",
-        "learn.transitions=4000",
-        "--set",
-        "learn.envs=8",
-    ]);
+    ];
+    sets.iter().for_each(|s| train.extend(["--set", s]));
+    let (code, _, err) = caql_bin(&train);
     assert_eq!(code, 0, "{err}");
     let out = dir.join("t.jsonl");
-    let (code, _, err) = caql_bin(&[
-        "trace",
-        run.to_str().unwrap(),
-        "--trials",
-        "2",
-        "--set",
-        "eval.horizon=12",
-        "-o",
-        out.to_str().unwrap(),
-    ]);
+    let mut trace = vec!["trace", run.to_str().unwrap(), "-o", out.to_str().unwrap()];
+    trace.extend(trace_args);
+    let (code, _, err) = caql_bin(&trace);
     assert_eq!(code, 0, "{err}");
     out
 }
@@ -467,27 +467,7 @@ fn a_stopped_render_leaves_no_file() {
     let dir = scratch("render-stopped");
     // A barely trained team fails its trials, so the trial drawn runs the whole horizon and
     // its animation takes seconds to encode.
-    let run = dir.join("run");
-    let (code, _, err) = caql_bin(&[
-        "train",
-        "configs/isr.toml",
-        "-o",
-        run.to_str().unwrap(),
-        "--quiet",
-        "--set",
-        "learn.transitions=200",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let trace = dir.join("t.jsonl");
-    let (code, _, err) = caql_bin(&[
-        "trace",
-        run.to_str().unwrap(),
-        "--trials",
-        "1",
-        "-o",
-        trace.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let trace = trace_of(&dir, &["learn.transitions=200"], &["--trials", "1"]);
     for (signal, status) in [("INT", 130), ("TERM", 143)] {
         let out = dir.join(format!("a-{signal}.gif"));
         let mut child = Command::new(env!("CARGO_BIN_EXE_caql"))
