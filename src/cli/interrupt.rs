@@ -1,7 +1,8 @@
-//! Ctrl-C (SIGINT) and SIGTERM during training: the first is recorded, and training writes a
-//! checkpoint and stops between steps, exiting 128 + the signal's number (130 or 143) as
-//! shells expect; a second one ends the process at once. A local sweep passes the first on
-//! to its trainers and waits for them.
+//! Ctrl-C (SIGINT) and SIGTERM. Every command ends at once on either, with one line and
+//! 128 + the signal's number (130 or 143) as shells expect, after removing the files it was
+//! writing under their temporary names. During training (`watch`) the first is recorded
+//! instead, and training writes a checkpoint and stops between steps; a second one ends the
+//! process at once. A local sweep passes the first on to its trainers and waits for them.
 
 use std::sync::atomic::{AtomicI32, Ordering};
 
@@ -54,17 +55,29 @@ extern "C" fn on_signal_end(sig: libc::c_int) {
 /// SIGTERM ends the process at once, without the files it was writing under their temporary
 /// names. A signal ignored when caql started (a shell's background job) stays ignored.
 pub fn end_on_signals() {
+    let handler = on_signal_end as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    // SAFETY: the handler only calls async-signal-safe functions (`end`).
+    unsafe { install(handler, 0, true) };
+}
+
+/// Installs `handler` (with `flags`) for SIGINT and SIGTERM; with `keep_ignored`, not for one
+/// ignored at the time.
+///
+/// # Safety
+/// `handler` must be async-signal-safe and of the kind `flags` says.
+unsafe fn install(handler: libc::sighandler_t, flags: libc::c_int, keep_ignored: bool) {
     for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only calls async-signal-safe functions (`end`); the old action
-        // is read into a zeroed struct of the right type.
+        // SAFETY: the actions are zeroed structs of the right type, filled as sigaction reads
+        // them; the caller vouches for the handler.
         unsafe {
             let mut old: libc::sigaction = std::mem::zeroed();
             libc::sigaction(sig, std::ptr::null(), &mut old);
-            if old.sa_sigaction == libc::SIG_IGN {
+            if keep_ignored && old.sa_sigaction == libc::SIG_IGN {
                 continue;
             }
             let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal_end as extern "C" fn(libc::c_int) as libc::sighandler_t;
+            action.sa_sigaction = handler;
+            action.sa_flags = flags;
             libc::sigemptyset(&mut action.sa_mask);
             libc::sigaction(sig, &action, std::ptr::null_mut());
         }
@@ -80,17 +93,11 @@ pub fn watch() {
             .and_then(|v| v.parse::<i32>().ok())
             .filter(|&p| p > 0 && p == std::os::unix::process::parent_id() as i32);
         SWEEP.store(sweep.unwrap_or(0), Ordering::SeqCst);
-        // SAFETY: the handler only touches atomics, reads its siginfo and calls `_exit`.
-        unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal
-                as extern "C" fn(libc::c_int, *mut libc::siginfo_t, *mut libc::c_void)
-                as libc::sighandler_t;
-            action.sa_flags = libc::SA_SIGINFO;
-            libc::sigemptyset(&mut action.sa_mask);
-            libc::sigaction(libc::SIGINT, &action, std::ptr::null_mut());
-            libc::sigaction(libc::SIGTERM, &action, std::ptr::null_mut());
-        }
+        let handler = on_signal
+            as extern "C" fn(libc::c_int, *mut libc::siginfo_t, *mut libc::c_void)
+            as libc::sighandler_t;
+        // SAFETY: the handler only touches atomics, reads its siginfo and ends as `end` does.
+        unsafe { install(handler, libc::SA_SIGINFO, false) };
     });
 }
 

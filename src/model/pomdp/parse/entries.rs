@@ -87,7 +87,7 @@ impl Parser<'_> {
             };
             for a in Self::expand(a, na) {
                 for s in 0..n {
-                    let row = &mut self.t[(a * n + s) * n..(a * n + s + 1) * n];
+                    let row = self.row_mut(Table::T, a, s);
                     match form {
                         "uniform" => row.fill(1.0 / n as f64),
                         "identity" => {
@@ -168,7 +168,7 @@ impl Parser<'_> {
             };
             for a in Self::expand(a, na) {
                 for s2 in 0..n {
-                    let row = &mut self.o[(a * n + s2) * no..(a * n + s2 + 1) * no];
+                    let row = self.row_mut(Table::O, a, s2);
                     if uniform {
                         row.fill(1.0 / no as f64);
                     } else {
