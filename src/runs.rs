@@ -53,6 +53,21 @@ pub fn claim_run_folder(dir: &Path, force: bool) -> Result<()> {
 }
 
 /// The parameter file's header for a run of `cfg` at `transitions`.
+/// Checks that `dir` holds a finished run before its files are read, so that a mistyped path
+/// is named as such rather than by the first file inside it that is missing.
+pub fn finished_run(dir: &Path) -> Result<()> {
+    let why = if !dir.exists() {
+        "no such file or folder"
+    } else if !dir.is_dir() {
+        "not a run folder (give the folder, not a file in it)"
+    } else if !dir.join("run.json").exists() {
+        "not a finished run (no run.json)"
+    } else {
+        return Ok(());
+    };
+    Err(Error::invalid(dir.display().to_string(), why))
+}
+
 pub fn header_of(
     cfg: &Config,
     game: &TeamGame,

@@ -161,6 +161,7 @@ pub fn read_run(dir: &Path) -> Result<(String, Vec<CurveRow>)> {
 
 /// A run folder's run.json and its curve's rows (none for a run that logged none).
 pub fn run_record(dir: &Path) -> Result<(serde_json::Value, Vec<CurveRow>)> {
+    caql::runs::finished_run(dir)?;
     let meta_path = dir.join("run.json");
     let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
     let meta: serde_json::Value = serde_json::from_str(&text)

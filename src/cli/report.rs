@@ -63,6 +63,7 @@ pub fn report(cli: &Session, runs: &[PathBuf], out: Option<&Path>) -> Result<()>
     // (map, column) -> seed -> (return, success)
     let mut cells: BTreeMap<(String, Column), BTreeMap<u64, (f64, f64)>> = BTreeMap::new();
     for r in runs {
+        caql::runs::finished_run(r)?;
         let meta = read_json(&r.join("run.json"))?;
         let ev_path = r.join("eval.json");
         if !ev_path.exists() {

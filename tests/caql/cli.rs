@@ -348,6 +348,16 @@ fn bad_input_second_pass_messages() {
             vec!["plot", empty_run.to_str().unwrap(), "-o", "x.png"],
             "no rows",
         ),
+        // A path that is not a finished run is named as such, not by a file inside it.
+        (
+            vec!["plot", &missing, "-o", "x.png"],
+            "no such file or folder",
+        ),
+        (vec!["report", &loose], "not a run folder"),
+        (
+            vec!["report", dir.to_str().unwrap()],
+            "not a finished run (no run.json)",
+        ),
         // Checked before a device is opened, so the error is the only line.
         (
             vec!["bench", "--quality", "0.9", "--quality-trials", "0"],
