@@ -26,7 +26,6 @@ mod train;
 
 use anyhow::Result;
 use caql::backend::device::Device;
-use caql::checkpoint;
 use caql::config::{Config, Method, Rule};
 use caql::error::Error;
 use caql::model::team::{Sensing, SensingKind, TeamGame};
@@ -44,7 +43,7 @@ use scenarios::scenarios;
 use session::Session;
 use simulate::simulate;
 pub(crate) use train::{
-    Interrupted, experiment_stopped, resumable, resumable_overrides, train_run,
+    Interrupted, experiment_stopped, resumable, resumable_overrides, stopped_run, train_run,
 };
 
 /// Runs the command; `Err` carries the message and the exit code.
@@ -138,10 +137,8 @@ fn dispatch(cli: &Session) -> Result<()> {
                         )
                         .into());
                     }
+                    stopped_run(r)?;
                     let cfg = Config::load(Some(&r.join("config.toml")), set)?;
-                    if !set.is_empty() {
-                        checkpoint::write_atomic(&r.join("config.toml"), cfg.to_toml().as_bytes())?;
-                    }
                     train_run(cli, &cfg, r, false, true)?;
                     return Ok(());
                 }

@@ -49,6 +49,23 @@ pub(crate) fn experiment_stopped(e: anyhow::Error, runs: &Path, then: &str) -> a
     .into()
 }
 
+/// Checks that `dir` holds a run that `--resume` can go on with, before anything in it is
+/// read or written.
+pub(crate) fn stopped_run(dir: &Path) -> Result<()> {
+    let why = if !dir.exists() {
+        "no such file or folder"
+    } else if !dir.join("config.toml").exists() {
+        "not a run folder (no config.toml)"
+    } else if dir.join("checkpoint.bin").exists() {
+        return Ok(());
+    } else if dir.join("params.bin").exists() {
+        "the run is finished: there is no checkpoint.bin to resume from"
+    } else {
+        "holds no checkpoint.bin to resume from"
+    };
+    Err(Error::invalid(dir.display().to_string(), why).into())
+}
+
 /// Trains and writes the run folder: config.toml and run.json first, checkpoint.bin every
 /// `learn.checkpoint_every` transitions and on Ctrl-C, then curve.csv, curve.jsonl and
 /// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no
@@ -103,12 +120,23 @@ pub(crate) fn train_run(
             )
             .into());
         }
-        train::Trainer::resume(cfg, &game, device, &theta, visits.as_deref(), history, snap)
-            .map_err(|e| match e {
-                // Keep the type (exit status 2) and name the file once.
-                Error::Invalid { msg, .. } => Error::invalid(ck_path.display().to_string(), msg),
-                other => other,
-            })?
+        let trainer =
+            train::Trainer::resume(cfg, &game, device, &theta, visits.as_deref(), history, snap)
+                .map_err(|e| match e {
+                    // Keep the type (exit status 2) and name the file once.
+                    Error::Invalid { msg, .. } => {
+                        Error::invalid(ck_path.display().to_string(), msg)
+                    }
+                    other => other,
+                })?;
+        // The overrides taken (`--set learn.transitions=...`) are recorded only once the
+        // checkpoint is known to resume: a refused resume leaves the folder as it was.
+        let cfg_path = dir.join("config.toml");
+        let toml = cfg.to_toml();
+        if std::fs::read_to_string(&cfg_path).ok().as_deref() != Some(toml.as_str()) {
+            checkpoint::write_atomic(&cfg_path, toml.as_bytes())?;
+        }
+        trainer
     } else {
         let w = |name: &str, bytes: &[u8]| checkpoint::write_atomic(&dir.join(name), bytes);
         w("config.toml", cfg.to_toml().as_bytes())?;

@@ -839,3 +839,47 @@ fn strip_seconds(v: &mut serde_json::Value) {
         _ => {}
     }
 }
+
+/// A resume that cannot go on leaves the run folder as it was: a finished run and a run whose
+/// checkpoint does not read are refused in one line, and their config.toml keeps the length
+/// they were made with, though `--set learn.transitions` asked for another.
+#[test]
+fn a_refused_resume_leaves_the_folder_alone() {
+    let dir = scratch("refused-resume");
+    let run = dir.join("run");
+    let out = caql_cmd()
+        .args([
+            "train",
+            "configs/isr.toml",
+            "--set",
+            "learn.transitions=600",
+        ])
+        .args(["--set", "eval.trials=2", "-o", run.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_ran(&out);
+    let broken = dir.join("broken");
+    std::fs::create_dir_all(&broken).unwrap();
+    for f in ["config.toml", "run.json", "curve.csv"] {
+        std::fs::copy(run.join(f), broken.join(f)).unwrap();
+    }
+    std::fs::write(broken.join("checkpoint.bin"), b"not a checkpoint").unwrap();
+    for (folder, want) in [(&run, "the run is finished"), (&broken, "checkpoint.bin")] {
+        let before = std::fs::read(folder.join("config.toml")).unwrap();
+        let out = caql_cmd()
+            .args(["train", "--resume", folder.to_str().unwrap()])
+            .args(["--set", "learn.transitions=1200"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{folder:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{folder:?}: {err}");
+        assert!(err.contains(want), "{folder:?}: wants {want}: {err}");
+        let after = std::fs::read(folder.join("config.toml")).unwrap();
+        assert_eq!(
+            before, after,
+            "{folder:?}: config.toml rewritten by a refused resume"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
