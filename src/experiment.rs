@@ -27,6 +27,17 @@ impl Job {
     }
 }
 
+/// Refuses a list flag that names one value twice: two runs of one name would share a folder
+/// (and, run side by side, write it at once), and a repeated bench row measures nothing new.
+pub fn once<T: PartialEq + std::fmt::Display>(flag: &str, items: &[T]) -> Result<()> {
+    for (i, x) in items.iter().enumerate() {
+        if items[..i].contains(x) {
+            return Err(Error::invalid(flag, format!("names {x} twice")));
+        }
+    }
+    Ok(())
+}
+
 /// Every job of scenarios x methods x seeds, in that order, each config checked. `overrides`
 /// apply to every run and may not name `learn.method` or `learn.seed`, which the plan sets.
 pub fn plan(
@@ -44,6 +55,10 @@ pub fn plan(
             ));
         }
     }
+    once("--scenarios", scenarios)?;
+    let names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
+    once("--methods", &names)?;
+    once("--seeds", seeds.unwrap_or(&[]))?;
     let mut jobs = Vec::new();
     for id in scenarios {
         let sc = scenario::find(id)

@@ -193,6 +193,8 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
             return Err(Error::invalid("--scenarios", format!("unknown scenario '{s}'")).into());
         }
     }
+    caql::experiment::once("--envs", &a.envs)?;
+    caql::experiment::once("--scenarios", &a.scenarios)?;
     let base = Config::load(None, &a.sets)?;
     if a.at.is_some() && (a.history.is_some() || a.quality.is_some()) {
         return Err(Error::invalid(
@@ -227,6 +229,7 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
         if q.seeds.is_empty() {
             return Err(Error::invalid("--quality-seeds", "name at least one seed").into());
         }
+        caql::experiment::once("--quality-seeds", &q.seeds)?;
         for (flag, v) in [
             ("--quality-every", q.every),
             ("--quality-budget", q.budget),

@@ -46,6 +46,7 @@ pub fn reproduce(
             .map(|s| s.id.to_string())
             .collect()
     } else {
+        caql::experiment::once("--scenarios", only)?;
         for id in only {
             if scenario::find(id).is_none() {
                 return Err(

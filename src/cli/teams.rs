@@ -84,6 +84,9 @@ pub fn teams(cli: &Session, a: &TeamsArgs) -> Result<()> {
     if partners.is_empty() || a.seeds.is_empty() {
         return Err(super::Usage("give at least one partner rule and one seed".into()).into());
     }
+    caql::experiment::once("--scenarios", &a.scenarios)?;
+    caql::experiment::once("--partners", &a.partners)?;
+    caql::experiment::once("--seeds", &a.seeds)?;
     let ids: Vec<&'static Scenario> = if a.scenarios.is_empty() {
         scenario::SCENARIOS.iter().collect()
     } else {

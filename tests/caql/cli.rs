@@ -309,6 +309,7 @@ fn bad_input_second_pass_messages() {
     .unwrap();
     let missing = dir.join("nowhere.map").display().to_string();
     let loose = w("loose.bin", "not a checkpoint");
+    let nowhere = dir.join("never-made").display().to_string();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["eval", &missing], "no such file or folder"),
         (vec!["eval", &loose], "no config.toml beside it"),
@@ -348,6 +349,28 @@ fn bad_input_second_pass_messages() {
             vec!["plot", empty_run.to_str().unwrap(), "-o", "x.png"],
             "no rows",
         ),
+        // A list that names a value twice: two runs would share one folder.
+        (
+            vec![
+                "sweep",
+                "--scenarios",
+                "isr",
+                "--seeds",
+                "1,2,1",
+                "--out",
+                &nowhere,
+            ],
+            "--seeds: names 1 twice",
+        ),
+        (
+            vec!["reproduce", "--scenarios", "isr,cit,isr", "-o", &nowhere],
+            "--scenarios: names isr twice",
+        ),
+        (
+            vec!["teams", "--partners", "fixed,fixed", "--out", &nowhere],
+            "--partners",
+        ),
+        (vec!["bench", "--envs", "8,8", "--seconds", "0.1"], "--envs"),
         // A path that is not a finished run is named as such, not by a file inside it.
         (
             vec!["plot", &missing, "-o", "x.png"],
@@ -376,6 +399,10 @@ fn bad_input_second_pass_messages() {
         assert!(err.contains(want), "{args:?}: wants {want}: {err}");
     }
     assert!(!std::path::Path::new("x.png").exists());
+    assert!(
+        !std::path::Path::new(&nowhere).exists(),
+        "a refused experiment made its folder"
+    );
 }
 
 /// Run folders stay consistent: a finished run is not overwritten without --force, overrides
