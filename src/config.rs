@@ -402,12 +402,15 @@ impl Default for Config {
     }
 }
 
+/// The largest config file read: a config is a few dozen lines.
+const MAX_FILE_BYTES: u64 = 16 << 20;
+
 impl Config {
     /// Reads a config: defaults, then the file's values, then each `key=value` override.
     pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config> {
         match path {
             Some(p) => Config::from_text(
-                Some(&crate::error::read_text(p)?),
+                Some(&crate::error::read_text(p, "config", MAX_FILE_BYTES)?),
                 &p.display().to_string(),
                 overrides,
             ),

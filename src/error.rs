@@ -108,13 +108,49 @@ fn clip_plain(s: &str) -> String {
     }
 }
 
-/// Reads a whole text file, naming it on failure.
-pub fn read_text(path: &std::path::Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+/// Reads a whole text file of at most `max` bytes, naming it on failure. The size is checked
+/// before the text is held (and, for a pipe or a device such as /dev/zero, while it is read),
+/// so a wrong path costs an error rather than the machine's memory.
+pub fn read_text(path: &std::path::Path, what: &str, max: u64) -> Result<String> {
+    use std::io::Read;
+    let name = || path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let meta = file.metadata().map_err(|e| Error::io(path, e))?;
+    let too_big = || {
+        Error::invalid(
+            name(),
+            format!("is larger than a {what} may be ({})", size(max)),
+        )
+    };
+    if meta.is_dir() {
+        return Err(Error::invalid(name(), format!("is a folder, not a {what}")));
+    }
+    if meta.is_file() && meta.len() > max {
+        return Err(too_big());
+    }
+    let mut bytes = Vec::new();
+    file.take(max + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > max {
+        return Err(too_big());
+    }
     String::from_utf8(bytes).map_err(|e| {
         Error::invalid(
-            path.display().to_string(),
+            name(),
             format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
         )
     })
+}
+
+/// A size limit as people write it.
+fn size(bytes: u64) -> String {
+    const MIB: u64 = 1 << 20;
+    if bytes >= 1024 * MIB && bytes % (1024 * MIB) == 0 {
+        format!("{} GiB", bytes / (1024 * MIB))
+    } else if bytes >= MIB && bytes % MIB == 0 {
+        format!("{} MiB", bytes / MIB)
+    } else {
+        format!("{bytes} bytes")
+    }
 }

@@ -14,6 +14,9 @@ use serde::{Deserialize, Serialize};
 pub const TOP_ENTRIES: usize = 5;
 /// A cell's marginal below this is left out.
 pub const MIN_MARGINAL: f64 = 1e-3;
+/// The largest trace read whole: 2000 trials of 250 steps come to about a gigabyte; a larger
+/// one is better cut with `caql trace --trials`.
+const MAX_FILE_BYTES: u64 = 2 << 30;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
@@ -296,7 +299,7 @@ impl Watch for Recorder {
 
 /// Reads a trace file: every line must parse, and the first must be the header.
 pub fn read(path: &std::path::Path) -> Result<(Header, Vec<Step>, Vec<Trial>)> {
-    let text = crate::error::read_text(path)?;
+    let text = crate::error::read_text(path, "trace", MAX_FILE_BYTES)?;
     let name = path.display().to_string();
     let mut header = None;
     let (mut steps, mut trials) = (Vec::new(), Vec::new());

@@ -68,6 +68,8 @@ fn dir_of(w: &str) -> Option<usize> {
 
 /// Largest cell count a map may declare (keeps every later size estimate in range).
 const MAX_CELLS: usize = 1 << 20;
+/// The largest map file read: `MAX_CELLS` cells of a line each, with room to spare.
+const MAX_FILE_BYTES: u64 = 256 << 20;
 
 impl Map {
     /// Builds a map from its parts and checks it (links in range, one link per side,
@@ -225,7 +227,7 @@ impl Map {
     }
 
     pub fn read(path: &Path) -> Result<Map> {
-        let text = crate::error::read_text(path)?;
+        let text = crate::error::read_text(path, "map", MAX_FILE_BYTES)?;
         Map::parse(&text, path)
     }
 

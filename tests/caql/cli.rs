@@ -349,6 +349,16 @@ fn bad_input_second_pass_messages() {
             vec!["plot", empty_run.to_str().unwrap(), "-o", "x.png"],
             "no rows",
         ),
+        // Inputs too large for what they claim to be are refused before they are held.
+        (
+            vec!["train", "/dev/zero"],
+            "is larger than a config may be (16 MiB)",
+        ),
+        (vec!["show", "/dev/zero"], "is larger than a map may be"),
+        (
+            vec!["show", dir.to_str().unwrap()],
+            "is a folder, not a map",
+        ),
         // A list that names a value twice: two runs would share one folder.
         (
             vec![

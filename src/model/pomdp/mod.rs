@@ -18,6 +18,9 @@ use std::path::Path;
 /// Largest dense table this reader allocates (T plus O, f64).
 const MAX_TABLE_BYTES: u128 = 2 << 30;
 const ROW_TOLERANCE: f64 = 1e-5;
+/// The largest .POMDP file read: the navigation models of the benchmarks are under 1 MB, and
+/// a file far past this would hold tables beyond `MAX_TABLE_BYTES` anyway.
+const MAX_FILE_BYTES: u64 = 1 << 30;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Values {
@@ -83,7 +86,7 @@ impl Pomdp {
     }
 
     pub fn read(path: &Path) -> Result<Pomdp> {
-        let text = crate::error::read_text(path)?;
+        let text = crate::error::read_text(path, ".POMDP file", MAX_FILE_BYTES)?;
         Pomdp::parse(&text, path)
     }
 
