@@ -362,7 +362,29 @@ fn check_snapshot(h: &Header, s: &state::Snapshot) -> std::result::Result<(), St
     Ok(())
 }
 
+/// Reads and checks a parameter file. Its first bytes are checked before the rest is read,
+/// so a wrong file (a log, a disk image, /dev/zero) costs an error, not its size in memory.
 pub fn read(path: &Path) -> Result<Saved> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    use std::io::Read;
+    let io = |e| Error::io(path, e);
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let meta = file.metadata().map_err(io)?;
+    if !meta.is_file() {
+        return Err(Error::invalid(
+            path.display().to_string(),
+            "not a regular file, so not a caql parameter file",
+        ));
+    }
+    let mut bytes = Vec::new();
+    (&mut file)
+        .take(MAGIC.len() as u64)
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes[..] != MAGIC[..] {
+        // The same message as a whole file's check gives.
+        return decode(&bytes, path);
+    }
+    bytes.reserve_exact(meta.len() as usize);
+    file.read_to_end(&mut bytes).map_err(io)?;
     decode(&bytes, path)
 }

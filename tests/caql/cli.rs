@@ -310,6 +310,12 @@ fn bad_input_second_pass_messages() {
     let missing = dir.join("nowhere.map").display().to_string();
     let loose = w("loose.bin", "not a checkpoint");
     let nowhere = dir.join("never-made").display().to_string();
+    // A run folder whose parameter file is a device: refused before anything is read from it.
+    let device_run = dir.join("devicerun");
+    std::fs::create_dir_all(&device_run).unwrap();
+    std::fs::copy("configs/isr.toml", device_run.join("config.toml")).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", device_run.join("params.bin")).unwrap();
+    let device_run = device_run.display().to_string();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["eval", &missing], "no such file or folder"),
         (vec!["eval", &loose], "no config.toml beside it"),
@@ -359,6 +365,7 @@ fn bad_input_second_pass_messages() {
             vec!["show", dir.to_str().unwrap()],
             "is a folder, not a map",
         ),
+        (vec!["eval", &device_run], "not a regular file"),
         // A list that names a value twice: two runs would share one folder.
         (
             vec![
