@@ -53,6 +53,9 @@ pub fn claim_run_folder(dir: &Path, force: bool) -> Result<()> {
 }
 
 /// The parameter file's header for a run of `cfg` at `transitions`.
+/// The largest run record (run.json, eval*.json) read: a few kilobytes in practice.
+pub const MAX_RECORD_BYTES: u64 = 64 << 20;
+
 /// Checks that `dir` holds a finished run before its files are read, so that a mistyped path
 /// is named as such rather than by the first file inside it that is missing.
 pub fn finished_run(dir: &Path) -> Result<()> {

@@ -163,12 +163,13 @@ pub fn read_run(dir: &Path) -> Result<(String, Vec<CurveRow>)> {
 pub fn run_record(dir: &Path) -> Result<(serde_json::Value, Vec<CurveRow>)> {
     caql::runs::finished_run(dir)?;
     let meta_path = dir.join("run.json");
-    let text = std::fs::read_to_string(&meta_path).map_err(|e| Error::io(&meta_path, e))?;
+    let text = caql::error::read_text(&meta_path, "run record", caql::runs::MAX_RECORD_BYTES)?;
     let meta: serde_json::Value = serde_json::from_str(&text)
         .map_err(|e| Error::invalid(meta_path.display().to_string(), format!("not JSON: {e}")))?;
     let curve_path = dir.join("curve.csv");
-    let mut rd = csv::Reader::from_path(&curve_path)
-        .map_err(|e| Error::invalid(curve_path.display().to_string(), e.to_string()))?;
+    let curve =
+        caql::error::read_text(&curve_path, "learning curve", caql::runs::MAX_RECORD_BYTES)?;
+    let mut rd = csv::Reader::from_reader(curve.as_bytes());
     let mut rows = Vec::new();
     for (i, r) in rd.deserialize().enumerate() {
         rows.push(r.map_err(|e| {

@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = caql::error::read_text(path, "run record", caql::runs::MAX_RECORD_BYTES)?;
     Ok(serde_json::from_str(&text)
         .map_err(|e| Error::invalid(path.display().to_string(), format!("not JSON: {e}")))?)
 }
