@@ -52,7 +52,6 @@ pub fn claim_run_folder(dir: &Path, force: bool) -> Result<()> {
     Ok(())
 }
 
-/// The parameter file's header for a run of `cfg` at `transitions`.
 /// The largest run record (run.json, eval*.json) read: a few kilobytes in practice.
 pub const MAX_RECORD_BYTES: u64 = 64 << 20;
 
@@ -71,6 +70,24 @@ pub fn finished_run(dir: &Path) -> Result<()> {
     Err(Error::invalid(dir.display().to_string(), why))
 }
 
+/// Checks that `dir` holds a run that `--resume` can go on with, before anything in it is
+/// read or written.
+pub fn stopped_run(dir: &Path) -> Result<()> {
+    let why = if !dir.exists() {
+        "no such file or folder"
+    } else if !dir.join("config.toml").exists() {
+        "not a run folder (no config.toml)"
+    } else if dir.join("checkpoint.bin").exists() {
+        return Ok(());
+    } else if dir.join("params.bin").exists() {
+        "the run is finished: there is no checkpoint.bin to resume from"
+    } else {
+        "holds no checkpoint.bin to resume from"
+    };
+    Err(Error::invalid(dir.display().to_string(), why))
+}
+
+/// The parameter file's header for a run of `cfg` at `transitions`.
 pub fn header_of(
     cfg: &Config,
     game: &TeamGame,

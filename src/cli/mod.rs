@@ -43,7 +43,7 @@ use scenarios::scenarios;
 use session::Session;
 use simulate::simulate;
 pub(crate) use train::{
-    Interrupted, experiment_stopped, resumable, resumable_overrides, stopped_run, train_run,
+    Interrupted, experiment_stopped, resumable, resumable_overrides, train_run,
 };
 
 /// Runs the command; `Err` carries the message and the exit code.
@@ -137,7 +137,7 @@ fn dispatch(cli: &Session) -> Result<()> {
                         )
                         .into());
                     }
-                    stopped_run(r)?;
+                    caql::runs::stopped_run(r)?;
                     let cfg = Config::load(Some(&r.join("config.toml")), set)?;
                     train_run(cli, &cfg, r, false, true)?;
                     return Ok(());

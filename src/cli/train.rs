@@ -49,23 +49,6 @@ pub(crate) fn experiment_stopped(e: anyhow::Error, runs: &Path, then: &str) -> a
     .into()
 }
 
-/// Checks that `dir` holds a run that `--resume` can go on with, before anything in it is
-/// read or written.
-pub(crate) fn stopped_run(dir: &Path) -> Result<()> {
-    let why = if !dir.exists() {
-        "no such file or folder"
-    } else if !dir.join("config.toml").exists() {
-        "not a run folder (no config.toml)"
-    } else if dir.join("checkpoint.bin").exists() {
-        return Ok(());
-    } else if dir.join("params.bin").exists() {
-        "the run is finished: there is no checkpoint.bin to resume from"
-    } else {
-        "holds no checkpoint.bin to resume from"
-    };
-    Err(Error::invalid(dir.display().to_string(), why).into())
-}
-
 /// Trains and writes the run folder: config.toml and run.json first, checkpoint.bin every
 /// `learn.checkpoint_every` transitions and on Ctrl-C, then curve.csv, curve.jsonl and
 /// params.bin. With `resume`, goes on from the folder's checkpoint.bin. With `silent`, no
