@@ -262,6 +262,20 @@ pub struct AbapConfig {
     /// near the query's most probable state; docs/model.md, "Coordination").
     #[serde(default)]
     pub search: Search,
+    /// Steps of more than `history / 2` environments: an even spread of `history / 2` of their
+    /// plays enters (`sample`), or the history grows to two steps' plays (`grow`, the rule
+    /// before this version; docs/model.md, "ABAP history").
+    #[serde(default)]
+    pub large_steps: LargeSteps,
+}
+
+/// What the ABAP history does with steps of more plays than half its capacity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LargeSteps {
+    #[default]
+    Sample,
+    Grow,
 }
 
 /// Which nearest-play search ABAP asks.
@@ -388,6 +402,7 @@ impl Default for Config {
                 same_key: SameKey::default(),
                 product: Default::default(),
                 search: Search::default(),
+                large_steps: LargeSteps::default(),
             },
             eval: EvalConfig {
                 trials: 2000,
@@ -626,10 +641,14 @@ impl Config {
     }
 
     /// The ABAP history's capacity in plays. `abap.history` counts transitions, so the history
-    /// spans the same stretch of learning whatever `learn.envs` is; it holds at least two
-    /// steps' plays, so that no step's search sees only part of the step before.
+    /// spans the same stretch of learning whatever `learn.envs` is, and at least two steps:
+    /// under `LargeSteps::Sample` a step enters at most half of it (`learn::run`'s `Admit`),
+    /// under `LargeSteps::Grow` it holds at least two steps' plays.
     pub fn history_capacity(&self) -> usize {
-        self.abap.history.max(2 * self.learn.envs)
+        match self.abap.large_steps {
+            LargeSteps::Sample => self.abap.history,
+            LargeSteps::Grow => self.abap.history.max(self.learn.envs.saturating_mul(2)),
+        }
     }
 
     /// How the backend sets each update's step size after `t` transitions.

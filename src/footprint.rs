@@ -137,7 +137,7 @@ pub fn training(cfg: &Config, s: Sizes, gpu: bool) -> Footprint {
     }
     f.parts
         .push(("the environments", e.saturating_mul(per_env(cfg, s, gpu))));
-    let capacity = (cfg.abap.history as u128).max(2 * e);
+    let capacity = cfg.history_capacity() as u128;
     if cfg.team().uses_history() {
         // The plays, their index, and the checkpoint's copy of them.
         f.parts

@@ -325,7 +325,8 @@ impl Envs {
             || {
                 let clock = std::time::Instant::now();
                 if record_plays {
-                    for e in (0..e_count).filter(|&e| !done[e]) {
+                    let admit = Admit::new(e_count, history.capacity(), t);
+                    for e in (0..e_count).filter(|&e| !done[e] && admit.admits(e)) {
                         history.push(Play {
                             key: keys[e],
                             action: actions[e],
@@ -425,5 +426,39 @@ fn finite(q: &[f32], na: usize, done: &[bool], t: u64, what: &str) -> crate::err
             transitions: t,
             what: format!("{what} of joint action {u} in environment {e} is {v}"),
         }),
+    }
+}
+
+/// Which environments' plays enter the history in one step: all of them while a step's plays
+/// fill at most half the history, else an even spread of half the capacity, turned by the
+/// step's time so that over a few steps every environment's plays enter (docs/model.md,
+/// "ABAP history").
+pub struct Admit {
+    envs: usize,
+    keep: usize,
+    turn: usize,
+}
+
+impl Admit {
+    pub fn new(envs: usize, capacity: usize, t: u64) -> Admit {
+        let keep = envs.min((capacity / 2).max(1));
+        let turn = if keep == envs {
+            0
+        } else {
+            ((t.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32) % envs as u64) as usize
+        };
+        Admit { envs, keep, turn }
+    }
+
+    /// Whether environment `e`'s play enters: of the environments in turned order, those at
+    /// which the count `floor(i * keep / envs)` steps up.
+    #[inline]
+    pub fn admits(&self, e: usize) -> bool {
+        if self.keep == self.envs {
+            return true;
+        }
+        let i = ((e + self.turn) % self.envs) as u128;
+        let (keep, envs) = (self.keep as u128, self.envs as u128);
+        (i + 1) * keep / envs > i * keep / envs
     }
 }

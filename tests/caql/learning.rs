@@ -364,10 +364,11 @@ fn train_and_evaluate(
 #[test]
 fn learning_at_large_e_keeps_up_with_small_e() {
     let g = game_on(scenario::load_map("isr-follow").unwrap(), 2, CAMERA);
-    let run = |envs: usize, search: caql::config::Search| {
+    let run = |envs: usize, search: caql::config::Search, history: usize| {
         let mut c = Config::default();
         c.game.scenario = "isr-follow".into();
         c.abap.search = search;
+        c.abap.history = history;
         c.learn.envs = envs;
         c.learn.transitions = 200_000;
         c.learn.log_every = 50_000;
@@ -387,12 +388,18 @@ fn learning_at_large_e_keeps_up_with_small_e() {
             reference.1
         );
     };
-    let (small, large) = (run(8, Exact), run(2048, Exact));
+    let (small, large) = (run(8, Exact, 20_000), run(2048, Exact, 20_000));
     keeps_up("E = 2048 (against E = 8)", large, small);
+    // A step of more environments than half the history: half of it enters, spread over them.
+    keeps_up(
+        "E = 2048, 1024 plays of each step kept",
+        run(2048, Exact, 2048),
+        small,
+    );
     // The approximate search learns as the exact one does at the same E.
     keeps_up(
         "E = 2048, approximate search",
-        run(2048, Approximate),
+        run(2048, Approximate, 20_000),
         large,
     );
 }
@@ -436,6 +443,68 @@ fn in_turn_each_environment_sees_the_plays_of_those_before_it_with_its_key() {
         at_once[0].1.iter().all(|p| p.is_empty()),
         "at once: the empty history only"
     );
+}
+
+/// Under `abap.large_steps = "sample"` a step of more environments than half the history enters
+/// half of it, spread over the environments and turned from step to step; under `"grow"` the
+/// history holds two steps whole.
+#[test]
+fn a_large_step_enters_half_the_history() {
+    use caql::config::LargeSteps;
+    let g = game(2, CAMERA);
+    let mut c = cfg(Method::Caql);
+    c.learn.envs = 40;
+    c.abap.history = 50;
+    assert_eq!(c.history_capacity(), 50);
+    let team = caql::config::Team::All(Method::Caql);
+    let backend = Device::Cpu.backend(&g, c.learn.envs).unwrap();
+    let mut envs = caql::learn::run::Envs::new(g.clone(), backend, 1, 0);
+    let mut history = caql::abap::history::History::new(c.history_capacity(), c.abap.metric);
+    let done = vec![false; c.learn.envs];
+    let mut rewards = vec![0.0; c.learn.envs];
+    for step in 0..4u64 {
+        let t = step * c.learn.envs as u64;
+        envs.step(&c, &team, &mut history, t, true, 0.5, &done, &mut rewards)
+            .unwrap();
+        let of_step: Vec<_> = history.in_order().filter(|p| p.time == t).collect();
+        assert_eq!(of_step.len(), 25, "step {step}: half the history");
+        assert!(history.len() <= 50);
+        // The plays kept are the step's own (key, action) pairs, some environment's each.
+        for p in &of_step {
+            assert!((0..c.learn.envs).any(|e| envs.actions[e] == p.action));
+        }
+    }
+    assert_eq!(history.len(), 50, "two steps' halves");
+    // Which environments enter: `keep` of them, evenly spread, the spread turned by the time.
+    use caql::learn::run::Admit;
+    let (n, keep) = (1000, 300);
+    let chosen = |t: u64| -> Vec<usize> {
+        let a = Admit::new(n, 2 * keep, t);
+        (0..n).filter(|&e| a.admits(e)).collect()
+    };
+    let mut seen = vec![0; n];
+    for t in 0..20 {
+        let c = chosen(t * n as u64);
+        assert_eq!(c.len(), keep, "time {t}");
+        // Evenly spread: no gap between two chosen beyond ceil(n / keep).
+        assert!(c.windows(2).all(|w| w[1] - w[0] <= n.div_ceil(keep)));
+        for e in c {
+            seen[e] += 1;
+        }
+    }
+    assert_ne!(chosen(0), chosen(n as u64), "turned from step to step");
+    assert!(
+        seen.iter().all(|&s| s > 0),
+        "every environment enters within 20 steps"
+    );
+    assert!(
+        (0..n).all(|e| Admit::new(n, 2 * n, 7).admits(e)),
+        "all when they fit"
+    );
+    c.abap.large_steps = LargeSteps::Grow;
+    assert_eq!(c.history_capacity(), 80, "grow: two whole steps");
+    c.learn.envs = 20;
+    assert_eq!(c.history_capacity(), 50, "no step beyond half the history");
 }
 
 /// The step counts the environments that start it from the initial belief (`caql bench`
