@@ -32,6 +32,8 @@ fn a_resumed_run_ends_bit_identical() {
         (Method::NoCoord, AlphaBy::Visits, 5, false),
         (Method::Caql, AlphaBy::Visits, 200, false),
         (Method::Caql, AlphaBy::Visits, 200, true),
+        // More environments than half the history: a spread of them enters each step.
+        (Method::Caql, AlphaBy::Visits, 300, false),
     ] {
         let mut c = Config::default();
         c.learn.method = method;
@@ -108,6 +110,57 @@ fn a_resumed_run_ends_bit_identical() {
             );
         }
     }
+}
+
+/// A run whose history grew to two steps (`abap.large_steps = "grow"`, the rule before
+/// "sample") resumes as it began under a config of today's default: the capacity comes from the
+/// checkpoint, and the capacity decides which plays enter.
+#[test]
+fn a_run_of_the_old_history_rule_resumes_under_it() {
+    use caql::config::LargeSteps;
+    let g = game(2, CAMERA);
+    let mut c = Config::default();
+    c.learn.transitions = 3000;
+    c.learn.envs = 300;
+    c.learn.episode_limit = 2;
+    c.learn.log_every = 600;
+    c.abap.history = 400;
+    c.abap.large_steps = LargeSteps::Grow;
+    let whole = train::train(&c, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    assert_eq!(whole.history.capacity(), 600);
+    let mut first = Trainer::new(&c, &g, &Device::Cpu).unwrap();
+    first.run(1200, &mut |_, _| {}, &|| false).unwrap();
+    let (theta, visits, snap) = first.snapshot();
+    let header = caql::checkpoint::Header {
+        scenario: "small".into(),
+        method: "caql".into(),
+        joint_states: g.joint_states,
+        joint_actions: g.joint_actions,
+        transitions: first.t(),
+        history_capacity: first.history.capacity(),
+        metric: first.history.metric(),
+        plays: first.history.len(),
+        resume: Some(snap),
+        visits: false,
+        initial_row: false,
+    };
+    let bytes = caql::checkpoint::encode(&header, &theta, visits.as_deref(), &first.history);
+    let saved = caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
+    let mut today = c.clone();
+    today.abap.large_steps = LargeSteps::Sample;
+    let mut second = resume(&today, &g, &saved, saved.visits.as_deref()).unwrap();
+    second
+        .run(c.learn.transitions, &mut |_, _| {}, &|| false)
+        .unwrap();
+    let resumed = second.finish().unwrap();
+    assert_eq!(resumed.history.capacity(), 600);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&resumed.theta), bits(&whole.theta));
+    assert!(resumed.history.in_order().eq(whole.history.in_order()));
+    // Started under today's rule, the same run keeps 400 plays and learns otherwise.
+    let sampled = train::train(&today, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
+    assert_eq!(sampled.history.capacity(), 400);
+    assert_ne!(bits(&sampled.theta), bits(&whole.theta));
 }
 
 /// `Trainer::resume` from a decoded checkpoint, with `cfg` and the counts `visits`.
