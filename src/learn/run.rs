@@ -442,6 +442,8 @@ pub struct Admit {
 impl Admit {
     pub fn new(envs: usize, capacity: usize, t: u64) -> Admit {
         let keep = envs.min((capacity / 2).max(1));
+        // The time hashed (Fibonacci hashing), not taken as is: training's t moves by E a
+        // step, which would leave the offset where it was.
         let turn = if keep == envs {
             0
         } else {
