@@ -53,19 +53,7 @@ fn a_resumed_run_ends_bit_identical() {
             first.run(stop_at, &mut |_, _| {}, &|| false).unwrap();
             let (theta, visits, snap) = first.snapshot();
             assert_eq!(visits.is_some(), alpha_by == AlphaBy::Visits);
-            let header = caql::checkpoint::Header {
-                scenario: "small".into(),
-                method: method.name().into(),
-                joint_states: g.joint_states,
-                joint_actions: g.joint_actions,
-                transitions: first.t(),
-                history_capacity: first.history.capacity(),
-                metric: first.history.metric(),
-                plays: first.history.len(),
-                resume: Some(snap),
-                visits: false,
-                initial_row: false,
-            };
+            let header = header_of(&first, &g, method.name(), snap);
             let bytes =
                 caql::checkpoint::encode(&header, &theta, visits.as_deref(), &first.history);
             drop(first);
@@ -131,19 +119,7 @@ fn a_run_of_the_old_history_rule_resumes_under_it() {
     let mut first = Trainer::new(&c, &g, &Device::Cpu).unwrap();
     first.run(1200, &mut |_, _| {}, &|| false).unwrap();
     let (theta, visits, snap) = first.snapshot();
-    let header = caql::checkpoint::Header {
-        scenario: "small".into(),
-        method: "caql".into(),
-        joint_states: g.joint_states,
-        joint_actions: g.joint_actions,
-        transitions: first.t(),
-        history_capacity: first.history.capacity(),
-        metric: first.history.metric(),
-        plays: first.history.len(),
-        resume: Some(snap),
-        visits: false,
-        initial_row: false,
-    };
+    let header = header_of(&first, &g, "caql", snap);
     let bytes = caql::checkpoint::encode(&header, &theta, visits.as_deref(), &first.history);
     let saved = caql::checkpoint::decode(&bytes, Path::new("checkpoint.bin")).unwrap();
     let mut today = c.clone();
@@ -161,6 +137,28 @@ fn a_run_of_the_old_history_rule_resumes_under_it() {
     let sampled = train::train(&today, &g, &Device::Cpu, &mut |_, _| {}).unwrap();
     assert_eq!(sampled.history.capacity(), 400);
     assert_ne!(bits(&sampled.theta), bits(&whole.theta));
+}
+
+/// The header of a mid-run checkpoint of `tr` on the small map.
+fn header_of(
+    tr: &Trainer,
+    g: &caql::model::team::TeamGame,
+    method: &str,
+    snap: caql::checkpoint::state::Snapshot,
+) -> caql::checkpoint::Header {
+    caql::checkpoint::Header {
+        scenario: "small".into(),
+        method: method.into(),
+        joint_states: g.joint_states,
+        joint_actions: g.joint_actions,
+        transitions: tr.t(),
+        history_capacity: tr.history.capacity(),
+        metric: tr.history.metric(),
+        plays: tr.history.len(),
+        resume: Some(snap),
+        visits: false,
+        initial_row: false,
+    }
 }
 
 /// `Trainer::resume` from a decoded checkpoint, with `cfg` and the counts `visits`.
@@ -473,19 +471,7 @@ fn crafted_checkpoints_with_valid_checksums_are_refused() {
     let mut tr = Trainer::new(&c, &g, &Device::Cpu).unwrap();
     tr.run(120, &mut |_, _| {}, &|| false).unwrap();
     let (theta, visits, snap) = tr.snapshot();
-    let header = caql::checkpoint::Header {
-        scenario: "small".into(),
-        method: "caql".into(),
-        joint_states: g.joint_states,
-        joint_actions: g.joint_actions,
-        transitions: tr.t(),
-        history_capacity: tr.history.capacity(),
-        metric: tr.history.metric(),
-        plays: tr.history.len(),
-        resume: Some(snap.clone()),
-        visits: false,
-        initial_row: false,
-    };
+    let header = header_of(&tr, &g, "caql", snap.clone());
     let decode =
         |h: &caql::checkpoint::Header, theta: &[f32], v: Option<&[f32]>, hist: &History| {
             let bytes = caql::checkpoint::encode(h, theta, v, hist);
