@@ -641,9 +641,9 @@ impl Config {
     }
 
     /// The ABAP history's capacity in plays. `abap.history` counts transitions, so the history
-    /// spans the same stretch of learning whatever `learn.envs` is, and at least two steps:
+    /// spans the same stretch of learning at every E up to half of it, and two steps beyond:
     /// under `LargeSteps::Sample` a step enters at most half of it (`learn::run`'s `Admit`),
-    /// under `LargeSteps::Grow` it holds at least two steps' plays.
+    /// under `LargeSteps::Grow` it holds two whole steps' plays.
     pub fn history_capacity(&self) -> usize {
         match self.abap.large_steps {
             LargeSteps::Sample => self.abap.history,
