@@ -160,6 +160,12 @@ impl<'a> Trainer<'a> {
 
     /// Steps until `until` transitions or until `stop()` says so (checked between steps).
     /// Fails, between steps, when learning diverges (`Error::Diverged`).
+    ///
+    /// A run of at most `IN_LINE_ENVS` environments steps on one thread of its own, in
+    /// stretches of `IN_LINE_STEPS` steps between the checks of `stop` and `progress`: its
+    /// parallel parts are too small to share, and handing each to the pool and waiting for it
+    /// cost more than the work (docs/experiments.md, "Would the command run better on one of
+    /// the pool's threads?"). The results do not depend on the threads.
     pub fn run(
         &mut self,
         until: u64,
@@ -170,13 +176,33 @@ impl<'a> Trainer<'a> {
         let e = cfg.learn.envs as u64;
         let total = cfg.learn.transitions;
         let until = until.min(total);
+        let (pool, stretch) = match in_line(cfg.learn.envs) {
+            Some(pool) => (Some(pool), IN_LINE_STEPS * e),
+            None => (None, e),
+        };
         let team = cfg.team();
         while self.totals.t < until && !stop() {
+            let end = until.min(self.totals.t + stretch);
+            match pool {
+                Some(pool) => pool.install(|| self.steps(end, &team))?,
+                None => self.steps(end, &team)?,
+            }
+            progress(self.totals.t.min(total), total);
+        }
+        Ok(())
+    }
+
+    /// Steps until `end` transitions.
+    fn steps(&mut self, end: u64, team: &crate::config::Team) -> Result<()> {
+        let cfg = self.cfg;
+        let e = cfg.learn.envs as u64;
+        let total = cfg.learn.transitions;
+        while self.totals.t < end {
             let tt = &mut self.totals;
             let delta = cfg.delta(tt.t);
             let s = self.envs.step(
                 cfg,
-                &team,
+                team,
                 &mut self.history,
                 tt.t,
                 true,
@@ -212,7 +238,6 @@ impl<'a> Trainer<'a> {
                     tt.next_log += cfg.learn.log_every;
                 }
             }
-            progress(tt.t.min(total), total);
         }
         Ok(())
     }
@@ -310,4 +335,26 @@ pub fn train(
     let mut tr = Trainer::new(cfg, game, device)?;
     tr.run(cfg.learn.transitions, progress, &|| false)?;
     tr.finish()
+}
+
+/// Runs of at most this many environments step on one thread (`Trainer::run`). Measured on 2
+/// cores, MIT follow, 2·10^5 transitions, the whole command on one pool thread against the
+/// main thread handing each part to the pool: E = 8 and 16 ran 23% to 26% and 11% faster so,
+/// E = 32 10% slower.
+const IN_LINE_ENVS: usize = 16;
+
+/// Steps between the checks of `stop` and `progress` in such a run (some 50 ms at E = 8).
+const IN_LINE_STEPS: u64 = 64;
+
+/// The one-thread pool that small runs step on, made the first time one asks. `None` for a
+/// larger run, for one already on a pool's thread (`caql reproduce` runs its jobs side by side
+/// on the workers, whose parts then start inside the pool, and one shared thread would take
+/// them in turn), or where no thread could be started: the run then steps as any other.
+fn in_line(envs: usize) -> Option<&'static rayon::ThreadPool> {
+    static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    if envs > IN_LINE_ENVS || rayon::current_thread_index().is_some() {
+        return None;
+    }
+    POOL.get_or_init(|| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
+        .as_ref()
 }
