@@ -11,6 +11,7 @@ use caql::backend::gpu::{self, Gpu, harness};
 use caql::config::{Config, Method};
 use caql::error::Error;
 use caql::kernels::layout::{KEY_LEN, KeyEntry, Params, Tables};
+use caql::learn::train::in_line;
 use caql::model::team::TeamGame;
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -339,30 +340,39 @@ pub fn bench(cli: &Session, a: &BenchArgs) -> Result<()> {
                     Device::Gpu(_) => 3 * dense <= cfg.memory_limit_bytes as u128,
                     Device::Cpu => true,
                 };
-                let ((phase, belief_q, nnz), caql, no_coord) = if together {
-                    let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, &cfg, a.seconds);
-                    let mut c = TrainStep::new(dev, &game, &cfg, e, at, Method::Caql, &pb)?;
-                    let mut nc = TrainStep::new(dev, &game, &cfg, e, at, Method::NoCoord, &pb)?;
-                    let share = a.seconds / ROUNDS as f64;
-                    for _ in 0..ROUNDS {
-                        b.run(share);
-                        c.run(share)?;
-                        nc.run(share)?;
-                    }
-                    (b.report(), c.report(), nc.report())
-                } else {
-                    // One at a time, each dropped before the next is made.
-                    let b = {
+                // A run of few environments steps on a thread of its own, as `caql train`
+                // steps it (`in_line`), so the bench measures that step.
+                let measure = || -> Result<_> {
+                    Ok(if together {
                         let mut b = BeliefQ::new(dev.backend(&game, e)?, &game, &cfg, a.seconds);
-                        b.run(a.seconds);
-                        b.report()
-                    };
-                    let train = |method| -> Result<_> {
-                        let mut t = TrainStep::new(dev, &game, &cfg, e, at, method, &pb)?;
-                        t.run(a.seconds)?;
-                        Ok(t.report())
-                    };
-                    (b, train(Method::Caql)?, train(Method::NoCoord)?)
+                        let mut c = TrainStep::new(dev, &game, &cfg, e, at, Method::Caql, &pb)?;
+                        let mut nc = TrainStep::new(dev, &game, &cfg, e, at, Method::NoCoord, &pb)?;
+                        let share = a.seconds / ROUNDS as f64;
+                        for _ in 0..ROUNDS {
+                            b.run(share);
+                            c.run(share)?;
+                            nc.run(share)?;
+                        }
+                        (b.report(), c.report(), nc.report())
+                    } else {
+                        // One at a time, each dropped before the next is made.
+                        let b = {
+                            let mut b =
+                                BeliefQ::new(dev.backend(&game, e)?, &game, &cfg, a.seconds);
+                            b.run(a.seconds);
+                            b.report()
+                        };
+                        let train = |method| -> Result<_> {
+                            let mut t = TrainStep::new(dev, &game, &cfg, e, at, method, &pb)?;
+                            t.run(a.seconds)?;
+                            Ok(t.report())
+                        };
+                        (b, train(Method::Caql)?, train(Method::NoCoord)?)
+                    })
+                };
+                let ((phase, belief_q, nnz), caql, no_coord) = match in_line(e) {
+                    Some(pool) => pool.install(measure)?,
+                    None => measure()?,
                 };
                 // Bytes one environment's belief + Q step must move at least.
                 let bytes_per_env = match dev {

@@ -346,11 +346,12 @@ const IN_LINE_ENVS: usize = 16;
 /// Steps between the checks of `stop` and `progress` in such a run (some 50 ms at E = 8).
 const IN_LINE_STEPS: u64 = 64;
 
-/// The one-thread pool that small runs step on, made the first time one asks. `None` for a
+/// The one-thread pool that small runs step on (and `caql bench`'s measure of their step),
+/// made the first time one asks. `None` for a
 /// larger run, for one already on a pool's thread (`caql reproduce` runs its jobs side by side
 /// on the workers, whose parts then start inside the pool, and one shared thread would take
 /// them in turn), or where no thread could be started: the run then steps as any other.
-fn in_line(envs: usize) -> Option<&'static rayon::ThreadPool> {
+pub fn in_line(envs: usize) -> Option<&'static rayon::ThreadPool> {
     static POOL: std::sync::OnceLock<Option<rayon::ThreadPool>> = std::sync::OnceLock::new();
     if envs > IN_LINE_ENVS || rayon::current_thread_index().is_some() {
         return None;
