@@ -384,7 +384,8 @@ pub fn read(path: &Path) -> Result<Saved> {
         // The same message as a whole file's check gives.
         return decode(&bytes, path);
     }
-    bytes.reserve_exact(meta.len() as usize);
+    // `read_to_end` sizes its buffer from the file's length and reports a failed reservation
+    // as an error, where reserving here would abort on a file too large for memory.
     file.read_to_end(&mut bytes).map_err(io)?;
     decode(&bytes, path)
 }

@@ -469,9 +469,16 @@ fn a_large_step_enters_half_the_history() {
         let of_step: Vec<_> = history.in_order().filter(|p| p.time == t).collect();
         assert_eq!(of_step.len(), 25, "step {step}: half the history");
         assert!(history.len() <= 50);
-        // The plays kept are the step's own (key, action) pairs, some environment's each.
+        // The plays kept are some of the step's own, each environment's at most once: no
+        // joint action enters more often than the environments that played it.
         for p in &of_step {
-            assert!((0..c.learn.envs).any(|e| envs.actions[e] == p.action));
+            let kept = of_step.iter().filter(|q| q.action == p.action).count();
+            let played = envs.actions.iter().filter(|&&u| u == p.action).count();
+            assert!(
+                kept <= played,
+                "step {step}: action {} kept {kept} times",
+                p.action
+            );
         }
     }
     assert_eq!(history.len(), 50, "two steps' halves");
