@@ -489,6 +489,9 @@ impl Config {
     /// first; what is wrong).
     fn check_values(&self) -> std::result::Result<(), (Vec<&'static str>, String)> {
         let bad = |key: &'static str, msg: String| Err((vec![key], msg));
+        if let Some(msg) = crate::scenario::unknown(&self.game.scenario) {
+            return bad("game.scenario", msg);
+        }
         if self.game.robots == 0 || self.game.robots > crate::model::team::MAX_ROBOTS {
             return bad(
                 "game.robots",

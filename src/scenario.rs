@@ -126,17 +126,27 @@ pub fn load_map(name: &str) -> Result<Map> {
         m.name = s.label.to_string();
         return Ok(m);
     }
-    let p = Path::new(name);
-    if p.exists() || name.contains(std::path::MAIN_SEPARATOR) || name.ends_with(".map") {
+    match unknown(name) {
+        Some(msg) => Err(Error::invalid("scenario", msg)),
         // A path: a missing file is reported as one, not as an unknown scenario.
-        return Map::read(p);
+        None => Map::read(Path::new(name)),
+    }
+}
+
+/// Why `name` is neither a scenario id nor a map file path, if it is neither (a config's
+/// check names its key with this, before any map is read).
+pub fn unknown(name: &str) -> Option<String> {
+    let p = Path::new(name);
+    if find(name).is_some()
+        || p.exists()
+        || name.contains(std::path::MAIN_SEPARATOR)
+        || name.ends_with(".map")
+    {
+        return None;
     }
     let ids: Vec<&str> = all().map(|s| s.id).collect();
-    Err(Error::invalid(
-        "scenario",
-        format!(
-            "unknown scenario '{name}' (known: {}; or give a map file path)",
-            ids.join(" ")
-        ),
+    Some(format!(
+        "unknown scenario '{name}' (known: {}; or give a map file path)",
+        ids.join(" ")
     ))
 }

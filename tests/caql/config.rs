@@ -43,6 +43,20 @@ fn errors_name_the_file_or_the_override_that_gave_the_value() {
         .unwrap_err()
         .to_string();
     assert!(e.starts_with("c.toml: game.robots:"), "{e}");
+    // A scenario that is neither an id nor a map path is named with its key, before any map
+    // is read; a path to a missing map is left to the map's own error.
+    let e = Config::from_text(Some("[game]\nscenario = \"mitt\"\n"), "c.toml", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("c.toml: game.scenario: unknown scenario 'mitt'"),
+        "{e}"
+    );
+    let e = Config::from_text(None, "c.toml", &["game.scenario=mitt".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("--set game.scenario: unknown"), "{e}");
+    assert!(Config::from_text(None, "c.toml", &["game.scenario=no/such.map".into()]).is_ok());
 }
 
 #[test]
