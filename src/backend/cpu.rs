@@ -1,15 +1,20 @@
 //! The CPU backend: E beliefs in f32, each a `SparseBelief`, filtered in parallel with rayon.
 //!
-//! The filter runs "pull" style: only joint states the observation allows (camera sensing
-//! leaves a few cells per robot) are candidates, and each candidate sums over its
-//! predecessors under the joint action. A step then costs about the observation's support,
-//! not the joint space. Environments never interact inside the filter and the parameter
-//! update is applied in environment order, so results do not depend on the number of threads.
+//! Only joint states the observation allows (camera sensing leaves a few cells per robot) are
+//! candidates for the new belief, and each sums over its predecessors under the joint action.
+//! From the diffuse initial belief each candidate pulls its predecessors from the belief; from
+//! any smaller support the support's moves are pushed forward instead (`pushed`), which gives
+//! the same sums bit for bit. A step then costs about the observation's support or the
+//! belief's, not the joint space. Environments never interact inside the filter and the
+//! parameter update is applied in environment order, so results do not depend on the number
+//! of threads.
 
 use crate::abap::key::BeliefKey;
-use crate::backend::summed;
 use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
+use crate::backend::{pushed, summed};
 use crate::belief::sparse::{Initial, SparseBelief};
+#[cfg(test)]
+use crate::model::map::Map;
 use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -49,6 +54,8 @@ pub struct CpuBackend {
     /// `pre[(s * 4 + a)]` = the (state, probability) pairs that move to `s` under `a`.
     pre_start: Vec<u32>,
     pre: Vec<(u32, f32)>,
+    /// `onward[s * 4 + a]` = a robot's moves from `s` under `a`, for the pushed filter.
+    onward: Vec<pushed::Onward>,
     beliefs: Vec<SparseBelief>,
     /// The beliefs before the last `filter`, which `learn` reads.
     prev: Vec<SparseBelief>,
@@ -66,6 +73,7 @@ struct FilterScratch {
     /// Per robot, the states its observation allows and their likelihoods.
     cands: [Vec<(usize, f32)>; MAX_ROBOTS],
     out: Vec<(u32, f32)>,
+    pushed: pushed::Scratch,
 }
 
 /// A belief's support hashed to 256 bits: a joint state whose bit is clear is not in it, so
@@ -148,10 +156,19 @@ impl CpuBackend {
         let theta = vec![0.0; game.joint_states * game.joint_actions];
         let init = Arc::new(Initial::new(&game));
         let mut lists: Vec<Vec<(u32, f32)>> = vec![Vec::new(); game.s1 * 4];
+        let mut onward = vec![pushed::Onward::default(); game.s1 * 4];
         for s in 0..game.s1 {
             for a in 0..4 {
-                for (to, p) in game.robot_moves(s, a).iter() {
-                    lists[to * 4 + a].push((s as u32, p as f32));
+                let on = &mut onward[s * 4 + a];
+                for (j, (to, p)) in game.robot_moves(s, a).iter().enumerate() {
+                    let list = &mut lists[to * 4 + a];
+                    assert!(
+                        list.len() < pushed::MAX_PREDECESSORS,
+                        "a robot state has few predecessors under one action"
+                    );
+                    (on.to[j], on.p[j], on.place[j]) = (to as u32, p as f32, list.len() as u8);
+                    on.len = j as u8 + 1;
+                    list.push((s as u32, p as f32));
                 }
             }
         }
@@ -173,6 +190,7 @@ impl CpuBackend {
             init,
             pre_start,
             pre,
+            onward,
             prev: beliefs.clone(),
             beliefs,
             theta,
@@ -272,6 +290,20 @@ impl CpuBackend {
         into: SparseBelief,
     ) -> (SparseBelief, bool) {
         let g = &*self.game;
+        let lens = self.candidates(z, w);
+        w.out.clear();
+        if pushed::pays(b, &lens[..g.robots]) {
+            pushed::sums(g, &self.onward, b, u, &w.cands, &mut w.pushed, &mut w.out);
+        } else {
+            self.pull_all(b, u, &w.cands, &lens[..g.robots], &mut w.out);
+        }
+        self.normalised(b, u, &mut w.out, into)
+    }
+
+    /// Each robot's states that observation `z` allows, with their likelihoods, into
+    /// `w.cands` (increasing); how many each.
+    fn candidates(&self, z: &[u32], w: &mut FilterScratch) -> [usize; MAX_ROBOTS] {
+        let g = &*self.game;
         let mut lens = [0usize; MAX_ROBOTS];
         for i in 0..g.robots {
             g.robot_states_into(z[i] as usize, &mut w.states);
@@ -285,10 +317,22 @@ impl CpuBackend {
             );
             lens[i] = c.len();
         }
+        lens
+    }
+
+    /// The unnormalised new belief by pulling every candidate (robot 0 fastest) from its
+    /// predecessors: `(joint state, likelihood * prediction)` where the prediction is not zero.
+    fn pull_all(
+        &self,
+        b: &SparseBelief,
+        u: usize,
+        cands: &[Vec<(usize, f32)>],
+        lens: &[usize],
+        out: &mut Vec<(u32, f32)>,
+    ) {
+        let g = &*self.game;
         let held = Held::of(b);
-        let (cands, out) = (&w.cands, &mut w.out);
-        out.clear();
-        for_each_choice(&lens[..g.robots], |k| {
+        for_each_choice(lens, |k| {
             let mut y = [0usize; MAX_ROBOTS];
             let mut like = 1.0f32;
             for i in 0..g.robots {
@@ -302,6 +346,17 @@ impl CpuBackend {
                 }
             }
         });
+    }
+
+    /// `out` normalised into `into`'s buffers, or the prediction alone where the observation
+    /// leaves nothing (and whether it fell back so).
+    fn normalised(
+        &self,
+        b: &SparseBelief,
+        u: usize,
+        out: &mut [(u32, f32)],
+        into: SparseBelief,
+    ) -> (SparseBelief, bool) {
         let norm: f64 = out.iter().map(|e| e.1 as f64).sum();
         if !(norm > 0.0 && norm.is_finite()) {
             return (self.push_predict(b, u), true);
@@ -634,5 +689,122 @@ impl Backend for CpuBackend {
         let mut v = Vec::new();
         self.for_each_entry(&self.beliefs[env], |x, p| v.push((x, p as f64)));
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::team::Sensing;
+    use crate::rng::Stream;
+
+    /// A belief over `k` distinct valid joint states drawn near `x` (each robot a few moves
+    /// from its part of it, so that supports overlap the candidates' predecessors), with some
+    /// entries exactly zero.
+    fn belief_near(g: &TeamGame, x: &Tuple, k: usize, rng: &mut Stream) -> SparseBelief {
+        let mut picked = std::collections::BTreeMap::new();
+        for _ in 0..k * 4 {
+            let mut t = *x;
+            for s in t.iter_mut().take(g.robots) {
+                for _ in 0..rng.below(3) {
+                    let moves = g.robot_moves(*s, rng.below(4));
+                    *s = moves.to[rng.below(moves.len as usize)] as usize;
+                }
+            }
+            if g.valid(&t) && picked.len() < k {
+                let p = if rng.below(10) == 0 {
+                    0.0
+                } else {
+                    rng.uniform() as f32
+                };
+                picked.insert(g.encode(&t) as u32, p);
+            }
+        }
+        SparseBelief {
+            initial: false,
+            idx: picked.keys().copied().collect(),
+            p: picked.values().copied().collect(),
+        }
+    }
+
+    fn bits(v: &[(u32, f32)]) -> Vec<(u32, u32)> {
+        v.iter().map(|&(x, p)| (x, p.to_bits())).collect()
+    }
+
+    /// The pushed sums are pull's, bit for bit: on beliefs met along simulated trajectories
+    /// and on made-up supports, with camera and onboard sensing, for one to three robots.
+    #[test]
+    fn pushing_the_support_forward_sums_what_pulling_the_candidates_does() {
+        let small = "cells 6\nlink 0 E 1 W open\nlink 1 E 2 W open\nlink 3 E 4 W open\n\
+                     link 4 E 5 W door\nlink 0 S 3 N open\nlink 2 S 5 N open\n\
+                     robot start 0 E goal 2\nrobot start 3 E goal 5\nrobot start 4 N goal 1\n";
+        let camera = Sensing::Camera {
+            p_cell: 0.8,
+            p_dir: 0.9,
+        };
+        let maps = [
+            (crate::scenario::load_map("isr").unwrap(), 2, camera),
+            (crate::scenario::load_map("mit").unwrap(), 1, camera),
+            (
+                Map::parse(small, std::path::Path::new("small")).unwrap(),
+                3,
+                camera,
+            ),
+            (
+                Map::parse(small, std::path::Path::new("small")).unwrap(),
+                2,
+                Sensing::Onboard,
+            ),
+        ];
+        let mut compared = 0;
+        for (case, (map, robots, sensing)) in maps.into_iter().enumerate() {
+            let g = Arc::new(TeamGame::new(map, robots, sensing, 0.95, 1 << 30).unwrap());
+            let cpu = CpuBackend::new(g.clone(), 1);
+            let mut rng = Stream::new(7, case as u64);
+            let mut w = FilterScratch::default();
+            let (mut pulled, mut pushed) = (Vec::new(), Vec::new());
+            for trial in 0..60 {
+                let mut x = g.start_state();
+                let mut b = SparseBelief {
+                    initial: true,
+                    ..Default::default()
+                };
+                for step in 0..25 {
+                    let u = rng.below(g.joint_actions);
+                    x = g.step(x, u, &mut rng).0;
+                    let t = g.decode(x);
+                    let z: Vec<u32> = (0..robots)
+                        .map(|i| g.observe_robot(t[i], &mut rng) as u32)
+                        .collect();
+                    let made_up = belief_near(&g, &t, 1 + rng.below(60), &mut rng);
+                    for belief in [&b, &made_up] {
+                        if belief.initial {
+                            continue;
+                        }
+                        let lens = cpu.candidates(&z, &mut w);
+                        pulled.clear();
+                        pushed.clear();
+                        cpu.pull_all(belief, u, &w.cands, &lens[..robots], &mut pulled);
+                        pushed::sums(
+                            &g,
+                            &cpu.onward,
+                            belief,
+                            u,
+                            &w.cands,
+                            &mut w.pushed,
+                            &mut pushed,
+                        );
+                        assert_eq!(
+                            bits(&pushed),
+                            bits(&pulled),
+                            "case {case}, trial {trial}, step {step}"
+                        );
+                        compared += 1;
+                    }
+                    b = cpu.filter_one(&b, u, &z, &mut w, SparseBelief::default()).0;
+                }
+            }
+        }
+        assert!(compared > 5000, "{compared}");
     }
 }

@@ -15,6 +15,7 @@ pub mod cpu;
 pub mod device;
 pub mod gpu;
 pub mod power;
+mod pushed;
 mod summed;
 
 use crate::abap::key::BeliefKey;
