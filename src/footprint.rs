@@ -115,6 +115,17 @@ fn relaxed(s: Sizes) -> u128 {
     s.table().saturating_mul(8) + s.joint_states.saturating_mul(8 * 2 + 2)
 }
 
+/// The initial belief's mask and support, the predecessor lists, and on the CPU the beliefs
+/// kept after it.
+fn initial_belief(s: Sizes, gpu: bool) -> u128 {
+    let after = if gpu {
+        0
+    } else {
+        crate::backend::cpu::AFTER_INITIAL_ENTRIES as u128 * 8
+    };
+    s.joint_states.saturating_mul(5) + s.s1 * 4 * 3 * 8 * 2 + s.s1 * 4 * 24 + after
+}
+
 /// What training holds at its peak.
 pub fn training(cfg: &Config, s: Sizes, gpu: bool) -> Footprint {
     let t = s.table();
@@ -126,11 +137,7 @@ pub fn training(cfg: &Config, s: Sizes, gpu: bool) -> Footprint {
     // theta, the visit counts, the update's two sums, and one copy of theta read back.
     f.parts
         .push(("theta and its visit counts", t.saturating_mul(4 * 5)));
-    // The initial belief's mask and support, and the predecessor lists.
-    f.parts.push((
-        "the initial belief",
-        s.joint_states.saturating_mul(5) + s.s1 * 4 * 3 * 8 * 2 + s.s1 * 4 * 24,
-    ));
+    f.parts.push(("the initial belief", initial_belief(s, gpu)));
     if cfg.learn.init == Init::Relaxed || cfg.learn.method == Method::Qmdp {
         f.parts
             .push(("the relaxed start's value iteration", relaxed(s)));
@@ -157,10 +164,7 @@ pub fn evaluation(cfg: &Config, s: Sizes, plays: usize, gpu: bool) -> Footprint 
     f.parts.push(("the process", BASE));
     f.parts.push(("the game's tables", game(s)));
     f.parts.push(("theta", s.table().saturating_mul(4 * 3)));
-    f.parts.push((
-        "the initial belief",
-        s.joint_states.saturating_mul(5) + s.s1 * 4 * 3 * 8 * 2 + s.s1 * 4 * 24,
-    ));
+    f.parts.push(("the initial belief", initial_belief(s, gpu)));
     f.parts
         .push(("a batch of trials", b.saturating_mul(per_env(cfg, s, gpu))));
     f.parts.push((

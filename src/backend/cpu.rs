@@ -56,6 +56,10 @@ pub struct CpuBackend {
     pre: Vec<(u32, f32)>,
     /// `onward[s * 4 + a]` = a robot's moves from `s` under `a`, for the pushed filter.
     onward: Vec<pushed::Onward>,
+    /// The belief after the initial one, and whether it fell back, per (joint action,
+    /// observation) met (`filter_initial`).
+    after_initial: std::collections::HashMap<Box<[u32]>, (SparseBelief, bool)>,
+    after_initial_entries: usize,
     beliefs: Vec<SparseBelief>,
     /// The beliefs before the last `filter`, which `learn` reads.
     prev: Vec<SparseBelief>,
@@ -191,6 +195,8 @@ impl CpuBackend {
             pre_start,
             pre,
             onward,
+            after_initial: Default::default(),
+            after_initial_entries: 0,
             prev: beliefs.clone(),
             beliefs,
             theta,
@@ -451,6 +457,7 @@ impl CpuBackend {
 
     fn update(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) -> FilterReport {
         let n = self.game.robots;
+        self.filter_initial(actions, obs, skip);
         // The belief before the last step is no longer needed: its buffers take the next one.
         let old = std::mem::take(&mut self.prev);
         let me = &*self;
@@ -458,8 +465,14 @@ impl CpuBackend {
             .into_par_iter()
             .enumerate()
             .map_init(FilterScratch::default, |w, (e, into)| {
+                let (u, z) = (actions[e] as usize, &obs[e * n..(e + 1) * n]);
+                let from_initial = me.beliefs[e]
+                    .initial
+                    .then(|| me.after_initial.get(&initial_key(u, z)[..=n]));
                 if skip[e] {
                     (into, false)
+                } else if let Some(Some((b, fell_back))) = from_initial {
+                    (b.copy_into(into), *fell_back)
                 } else {
                     me.filter_one(
                         &me.beliefs[e],
@@ -483,6 +496,60 @@ impl CpuBackend {
         }
         report
     }
+}
+
+impl CpuBackend {
+    /// Fills `after_initial` with the new belief of each (joint action, observation) that an
+    /// environment on the initial belief meets this step: every environment just reset starts
+    /// from that one belief, and its filter, the costliest (every predecessor is in the
+    /// support), depends on nothing else. Up to `AFTER_INITIAL` pairs are kept across steps.
+    fn filter_initial(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) {
+        let n = self.game.robots;
+        let mut missing: Vec<(usize, &[u32])> = (0..skip.len())
+            .filter(|&e| !skip[e] && self.beliefs[e].initial)
+            .map(|e| (actions[e] as usize, &obs[e * n..(e + 1) * n]))
+            .filter(|&(u, z)| !self.after_initial.contains_key(&initial_key(u, z)[..=n]))
+            .collect();
+        missing.sort_unstable();
+        missing.dedup();
+        missing.truncate(AFTER_INITIAL.saturating_sub(self.after_initial.len()));
+        if self.after_initial_entries >= AFTER_INITIAL_ENTRIES {
+            return;
+        }
+        let initial = SparseBelief {
+            initial: true,
+            ..Default::default()
+        };
+        let me = &*self;
+        let made: Vec<(SparseBelief, bool)> = missing
+            .par_iter()
+            .map_init(FilterScratch::default, |w, &(u, z)| {
+                me.filter_one(&initial, u, z, w, SparseBelief::default())
+            })
+            .collect();
+        for ((u, z), b) in missing.into_iter().zip(made) {
+            // Onboard sensing leaves beliefs of thousands of states: the table's size is
+            // bounded in entries, which the memory estimate counts, as well as in pairs.
+            if self.after_initial_entries + b.0.idx.len() > AFTER_INITIAL_ENTRIES {
+                break;
+            }
+            self.after_initial_entries += b.0.idx.len();
+            self.after_initial.insert(initial_key(u, z)[..=n].into(), b);
+        }
+    }
+}
+
+/// The most (joint action, observation) pairs whose belief after the initial one is kept,
+/// and the most belief entries they hold together (8 bytes each).
+const AFTER_INITIAL: usize = 4096;
+pub const AFTER_INITIAL_ENTRIES: usize = 1 << 18;
+
+/// `after_initial`'s key: the joint action, then the observation (its first `1 + robots`).
+fn initial_key(u: usize, z: &[u32]) -> [u32; 1 + MAX_ROBOTS] {
+    let mut key = [0u32; 1 + MAX_ROBOTS];
+    key[0] = u as u32;
+    key[1..=z.len()].copy_from_slice(z);
+    key
 }
 
 impl Backend for CpuBackend {
@@ -806,5 +873,43 @@ mod tests {
             }
         }
         assert!(compared > 5000, "{compared}");
+    }
+
+    /// Environments on the initial belief take its filtered belief from the table of
+    /// (joint action, observation) pairs, across steps too: each equals its own filter.
+    #[test]
+    fn the_belief_after_the_initial_one_is_each_environments_own() {
+        let map = crate::scenario::load_map("isr").unwrap();
+        let camera = Sensing::Camera {
+            p_cell: 0.8,
+            p_dir: 0.9,
+        };
+        let g = Arc::new(TeamGame::new(map, 2, camera, 0.95, 1 << 30).unwrap());
+        let envs = 64;
+        let mut cpu = CpuBackend::new(g.clone(), envs);
+        let mut rng = Stream::new(3, 0);
+        let mut w = FilterScratch::default();
+        let t = g.decode(g.start_state());
+        for step in 0..4 {
+            // Few actions, so that pairs repeat within a step and across steps.
+            let actions: Vec<u32> = (0..envs).map(|_| rng.below(3) as u32).collect();
+            let obs: Vec<u32> = (0..envs * 2)
+                .map(|i| g.observe_robot(t[i % 2], &mut rng) as u32)
+                .collect();
+            let skip: Vec<bool> = (0..envs).map(|e| e % 9 == 8).collect();
+            let before: Vec<SparseBelief> = cpu.beliefs.clone();
+            cpu.update(&actions, &obs, &skip);
+            for e in 0..envs {
+                if skip[e] {
+                    continue;
+                }
+                let (u, z) = (actions[e] as usize, &obs[2 * e..2 * e + 2]);
+                let own = cpu.filter_one(&before[e], u, z, &mut w, SparseBelief::default());
+                assert_eq!(cpu.beliefs[e], own.0, "step {step}, environment {e}");
+            }
+            let resets: Vec<usize> = (0..envs).filter(|e| e % 3 != step % 3).collect();
+            cpu.reset(&resets);
+        }
+        assert!(!cpu.after_initial.is_empty());
     }
 }

@@ -14,6 +14,18 @@ pub struct SparseBelief {
 }
 
 impl SparseBelief {
+    /// A copy of this belief in `into`'s buffers (so that a step allocates nothing).
+    pub(crate) fn copy_into(&self, into: SparseBelief) -> SparseBelief {
+        let (mut idx, mut p) = (into.idx, into.p);
+        idx.clone_from(&self.idx);
+        p.clone_from(&self.p);
+        SparseBelief {
+            initial: self.initial,
+            idx,
+            p,
+        }
+    }
+
     pub(crate) fn get(&self, x: usize, init: &Initial) -> f32 {
         if self.initial {
             return init.prob(x);
