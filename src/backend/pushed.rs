@@ -31,6 +31,9 @@ pub(super) struct Scratch {
     at: [Vec<u32>; MAX_ROBOTS],
     /// (candidate << 32 | order within the candidate's sum, term).
     terms: Vec<(u64, f32)>,
+    /// Per candidate, where its terms start (`by_candidate`), and the terms' copy.
+    starts: Vec<u32>,
+    spare: Vec<(u64, f32)>,
 }
 
 const FREE: u32 = u32::MAX;
@@ -101,28 +104,51 @@ pub(super) fn sums(
             }
             continue;
         }
-        let mut moves = [&onward[0]; MAX_ROBOTS];
+        // Each robot's moves that end on one of its candidates: (its part of the candidate's
+        // place, its part of the order key, its probability).
+        let mut kept = [[(0u64, 0u64, 0.0f32); 3]; MAX_ROBOTS];
         let mut counts = [0usize; MAX_ROBOTS];
+        let mut stride = 1u64;
         for i in 0..n {
-            moves[i] = &onward[t[i] * 4 + g.action_of(u, i)];
-            counts[i] = moves[i].len as usize;
+            let m = &onward[t[i] * 4 + g.action_of(u, i)];
+            for j in 0..m.len as usize {
+                let k = at[i][m.to[j] as usize];
+                if k != FREE {
+                    // Pull's predecessor choice, robot 0 fastest: the last robot's place
+                    // weighs most.
+                    kept[i][counts[i]] =
+                        (k as u64 * stride, (m.place[j] as u64) << (8 * i), m.p[j]);
+                    counts[i] += 1;
+                }
+            }
+            stride *= lens[i] as u64;
+        }
+        if n == 2 {
+            // The usual team, without the general loop's bookkeeping; the same terms.
+            for &(c1, o1, p1) in &kept[1][..counts[1]] {
+                for &(c0, o0, p0) in &kept[0][..counts[0]] {
+                    terms.push(((c0 + c1) << 32 | ((o0 | o1) + 1), 1.0f32 * p0 * p1 * bx));
+                }
+            }
+            continue;
         }
         for_each_choice(&counts[..n], |k| {
-            let mut y = [0usize; MAX_ROBOTS];
-            let (mut order, mut p) = (0u64, 1.0f32);
+            let (mut cell, mut order, mut p) = (0u64, 0u64, 1.0f32);
             for i in 0..n {
-                let m = moves[i];
-                y[i] = m.to[k[i]] as usize;
-                // Pull's predecessor choice, robot 0 fastest: the last robot's place weighs most.
-                order |= (m.place[k[i]] as u64) << (8 * i);
-                p *= m.p[k[i]];
+                let (c, o, pi) = kept[i][k[i]];
+                cell += c;
+                order |= o;
+                p *= pi;
             }
-            if let Some(cell) = place(&y) {
-                terms.push((cell << 32 | (order + 1), p * bx));
-            }
+            terms.push((cell << 32 | (order + 1), p * bx));
         });
     }
-    terms.sort_unstable_by_key(|t| t.0);
+    by_candidate(
+        terms,
+        &mut w.spare,
+        &mut w.starts,
+        lens[..n].iter().product(),
+    );
     let mut i = 0;
     while i < terms.len() {
         let cell = terms[i].0 >> 32;
@@ -147,4 +173,48 @@ pub(super) fn sums(
             w.at[i][s] = FREE;
         }
     }
+}
+
+/// Sorts the terms by key. A step's terms are a few per candidate: where the candidates are
+/// few, they are counted into place by candidate and each candidate's few put in order;
+/// otherwise sorted.
+fn by_candidate(
+    terms: &mut Vec<(u64, f32)>,
+    spare: &mut Vec<(u64, f32)>,
+    starts: &mut Vec<u32>,
+    candidates: usize,
+) {
+    if candidates > 4 * terms.len() + 64 {
+        terms.sort_unstable_by_key(|t| t.0);
+        return;
+    }
+    starts.clear();
+    starts.resize(candidates + 1, 0);
+    for t in terms.iter() {
+        starts[(t.0 >> 32) as usize + 1] += 1;
+    }
+    for c in 0..candidates {
+        starts[c + 1] += starts[c];
+    }
+    spare.clear();
+    spare.resize(terms.len(), (0, 0.0));
+    for t in terms.iter() {
+        let c = (t.0 >> 32) as usize;
+        spare[starts[c] as usize] = *t;
+        starts[c] += 1;
+    }
+    // `starts[c]` is now candidate c's end; its terms came in support order.
+    let mut from = 0;
+    for &end in &starts[..candidates] {
+        let run = &mut spare[from..end as usize];
+        for i in 1..run.len() {
+            let mut j = i;
+            while j > 0 && run[j - 1].0 > run[j].0 {
+                run.swap(j - 1, j);
+                j -= 1;
+            }
+        }
+        from = end as usize;
+    }
+    std::mem::swap(terms, spare);
 }
