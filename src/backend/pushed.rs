@@ -40,11 +40,19 @@ const FREE: u32 = u32::MAX;
 
 /// Whether pushing `b` forward costs no more than pulling the candidates: both generate one
 /// term per (state, move) pair, over the support one way and over the candidates the other.
-/// (A candidate's place must fit in 32 bits of a term's key.)
+/// (A candidate's place must fit in 32 bits of a term's key.) A support of more than
+/// `MAX_PUSHED` states pulls too: its terms, some states times the moves, would take a work
+/// space per task that the memory estimate does not count (onboard sensing spreads beliefs
+/// over much of the joint space; camera sensing keeps them to about a hundred states).
 pub(super) fn pays(b: &SparseBelief, lens: &[usize]) -> bool {
     let candidates = lens.iter().try_fold(1u64, |c, &l| c.checked_mul(l as u64));
-    !b.initial && candidates.is_some_and(|c| c < 1 << 32 && b.idx.len() as u64 <= c)
+    !b.initial
+        && b.idx.len() <= MAX_PUSHED
+        && candidates.is_some_and(|c| c < 1 << 32 && b.idx.len() as u64 <= c)
 }
+
+/// The largest support pushed forward.
+const MAX_PUSHED: usize = 4096;
 
 /// Appends to `out` the unnormalised new belief, `(joint state, likelihood * prediction)`
 /// for every candidate whose prediction is not zero, in increasing joint state: what pull
