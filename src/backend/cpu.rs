@@ -465,22 +465,17 @@ impl CpuBackend {
             .into_par_iter()
             .enumerate()
             .map_init(FilterScratch::default, |w, (e, into)| {
+                if skip[e] {
+                    return (into, false);
+                }
                 let (u, z) = (actions[e] as usize, &obs[e * n..(e + 1) * n]);
                 let from_initial = me.beliefs[e]
                     .initial
                     .then(|| me.after_initial.get(&initial_key(u, z)[..=n]));
-                if skip[e] {
-                    (into, false)
-                } else if let Some(Some((b, fell_back))) = from_initial {
+                if let Some(Some((b, fell_back))) = from_initial {
                     (b.copy_into(into), *fell_back)
                 } else {
-                    me.filter_one(
-                        &me.beliefs[e],
-                        actions[e] as usize,
-                        &obs[e * n..(e + 1) * n],
-                        w,
-                        into,
-                    )
+                    me.filter_one(&me.beliefs[e], u, z, w, into)
                 }
             })
             .collect();
@@ -505,6 +500,11 @@ impl CpuBackend {
     /// support), depends on nothing else. Up to `AFTER_INITIAL` pairs are kept across steps.
     fn filter_initial(&mut self, actions: &[u32], obs: &[u32], skip: &[bool]) {
         let n = self.game.robots;
+        if self.after_initial.len() >= AFTER_INITIAL
+            || self.after_initial_entries >= AFTER_INITIAL_ENTRIES
+        {
+            return;
+        }
         let mut missing: Vec<(usize, &[u32])> = (0..skip.len())
             .filter(|&e| !skip[e] && self.beliefs[e].initial)
             .map(|e| (actions[e] as usize, &obs[e * n..(e + 1) * n]))
@@ -512,10 +512,7 @@ impl CpuBackend {
             .collect();
         missing.sort_unstable();
         missing.dedup();
-        missing.truncate(AFTER_INITIAL.saturating_sub(self.after_initial.len()));
-        if self.after_initial_entries >= AFTER_INITIAL_ENTRIES {
-            return;
-        }
+        missing.truncate(AFTER_INITIAL - self.after_initial.len());
         let initial = SparseBelief {
             initial: true,
             ..Default::default()
