@@ -13,8 +13,6 @@ use crate::abap::key::BeliefKey;
 use crate::backend::{Backend, FilterReport, StepSize, UpdateForm};
 use crate::backend::{pushed, summed};
 use crate::belief::sparse::{Initial, SparseBelief};
-#[cfg(test)]
-use crate::model::map::Map;
 use crate::model::team::{MAX_ROBOTS, TeamGame, Tuple, for_each_choice};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -759,6 +757,7 @@ impl Backend for CpuBackend {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::map::Map;
     use crate::model::team::Sensing;
     use crate::rng::Stream;
 
